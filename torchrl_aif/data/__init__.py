@@ -1,0 +1,10 @@
+"""Sequence replay (SliceSampler) and burn-in of the carried RNN state."""
+
+from torchrl_aif.data.replay import (
+    REPLAY_KEYS,
+    BurnIn,
+    make_sequence_replay_buffer,
+    replay_capacity,
+)
+
+__all__ = ["REPLAY_KEYS", "BurnIn", "make_sequence_replay_buffer", "replay_capacity"]

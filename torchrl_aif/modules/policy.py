@@ -1,0 +1,191 @@
+"""The acting policy: DESIGN.md's five steps as a chain of ``TensorDictModule``s.
+
+One policy call at step ``t`` with ``x_t`` just observed and the carried state ``h_{t-2}``:
+
+1. :class:`PosteriorFilter` — ``z^q_{t-1} ~ q(. | h_{t-2}, x_t)``, ``h_{t-1} = LSTM(z^q_{t-1},
+   h_{t-2})`` (the postdiction update), written as the *belief* state;
+2. :class:`PriorLatent` — ``z^p_t ~ p(. | h_{t-1})`` written to ``"z"``;
+3. (goal-directed only) a planner replaces ``"z"`` and the belief state;
+4. :class:`RecurrentFeature` — ``h_t = LSTM(z_t, h_{t-1})``, the RL state; then
+   :class:`MotorPolicy` — ``a_t ~ pi(h_t)`` with temporally correlated noise;
+5. :class:`CarryState` — write ``h_{t-1}`` as ``("next", "h")``, ``("next", "c")``.
+
+All keys are arguments; :func:`make_acting_policy` builds the chain with the default keys.
+"""
+
+from __future__ import annotations
+
+import torch
+from tensordict.nn import TensorDictModule, TensorDictModuleBase, TensorDictSequential
+from torch import nn
+from torchrl.data import Unbounded
+from torchrl.envs import TensorDictPrimer
+from torchrl.envs.utils import ExplorationType, exploration_type
+
+from torchrl_aif.modules.sac import TanhGaussianActorHead, ou_step
+from torchrl_aif.modules.world_model import VariationalRNN
+
+__all__ = [
+    "CarryState",
+    "MotorPolicy",
+    "PosteriorFilter",
+    "PriorLatent",
+    "RecurrentFeature",
+    "make_acting_policy",
+    "make_state_primer",
+]
+
+
+def _deterministic() -> bool:
+    return exploration_type() in (ExplorationType.DETERMINISTIC, ExplorationType.MODE,
+                                  ExplorationType.MEAN)
+
+
+class _PosteriorFilter(nn.Module):
+    def __init__(self, world_model: VariationalRNN):
+        super().__init__()
+        self.world_model = world_model
+
+    def forward(self, observation, h, c, is_init):
+        keep = (~is_init).to(h.dtype)
+        h, c = h * keep, c * keep  # the carried state restarts at zero with each episode
+        out = self.world_model.filter_step(h, c, self.world_model.encoder(observation),
+                                           sample=not _deterministic())
+        return out.h, out.c
+
+
+class PosteriorFilter(TensorDictModule):
+    """Step 1: absorb ``x_t`` from the carried state ``h_{t-2}`` (zeroed where ``is_init``)."""
+
+    def __init__(self, world_model, observation_key="observation", state_keys=("h", "c"),
+                 belief_keys=("belief_h", "belief_c"), is_init_key="is_init"):
+        super().__init__(_PosteriorFilter(world_model),
+                         in_keys=[observation_key, *state_keys, is_init_key],
+                         out_keys=list(belief_keys))
+
+
+class _PriorLatent(nn.Module):
+    def __init__(self, world_model):
+        super().__init__()
+        self.world_model = world_model
+
+    def forward(self, h):
+        loc, scale = self.world_model.prior(h)
+        z = loc if _deterministic() else loc + scale * torch.randn_like(loc)
+        return z, loc, scale
+
+
+class PriorLatent(TensorDictModule):
+    """Step 2: the habitual latent ``z^p_t ~ p(. | h_{t-1})`` (its mean when deterministic)."""
+
+    def __init__(self, world_model, belief_h_key="belief_h", z_key="z",
+                 prior_keys=("prior_loc", "prior_scale")):
+        super().__init__(_PriorLatent(world_model), in_keys=[belief_h_key],
+                         out_keys=[z_key, *prior_keys])
+
+
+class _RecurrentFeature(nn.Module):
+    def __init__(self, world_model):
+        super().__init__()
+        self.world_model = world_model
+
+    def forward(self, z, h, c):
+        return self.world_model.rnn(z, h, c)[0]
+
+
+class RecurrentFeature(TensorDictModule):
+    """Step 4a: the RL state ``s_t = h_t = LSTM(z_t, h_{t-1})``."""
+
+    def __init__(self, world_model, z_key="z", belief_keys=("belief_h", "belief_c"),
+                 feature_key="feature"):
+        super().__init__(_RecurrentFeature(world_model), in_keys=[z_key, *belief_keys],
+                         out_keys=[feature_key])
+
+
+class _MotorPolicy(nn.Module):
+    def __init__(self, actor: TanhGaussianActorHead, theta: float):
+        super().__init__()
+        self.actor = actor
+        self.theta = theta
+
+    def forward(self, feature, noise, is_init):
+        if _deterministic():
+            action, _ = self.actor.sample(feature, deterministic=True)
+            return action, noise
+        noise = ou_step(noise, self.theta, is_init)
+        action, _ = self.actor.sample(feature, noise)
+        return action, noise
+
+
+class MotorPolicy(TensorDictModule):
+    """Step 4b: ``a_t = high * tanh(mu + sigma * eps_t)`` with ``eps`` an Ornstein-Uhlenbeck
+    process (theta 0.3, unit stationary variance, restarted per episode; appendix A.2.2).
+
+    The noise is the policy's own sampling noise made temporally correlated (DESIGN.md), carried
+    between steps under ``noise_key``. In deterministic exploration mode ``a_t = high *
+    tanh(mu)``.
+    """
+
+    def __init__(self, actor, theta=0.3, feature_key="feature", action_key="action",
+                 noise_key="motor_noise", is_init_key="is_init"):
+        super().__init__(_MotorPolicy(actor, theta), in_keys=[feature_key, noise_key,
+                                                              is_init_key],
+                         out_keys=[action_key, ("next", noise_key)])
+
+
+class CarryState(TensorDictModuleBase):
+    """Step 5: the belief ``h_{t-1}`` (refreshed by a planner, if any) becomes the carried
+    state of the next call."""
+
+    def __init__(self, belief_keys=("belief_h", "belief_c"), state_keys=("h", "c")):
+        super().__init__()
+        self.in_keys = list(belief_keys)
+        self.out_keys = [("next", k) for k in state_keys]
+
+    def forward(self, tensordict):
+        for src, dst in zip(self.in_keys, self.out_keys, strict=True):
+            tensordict.set(dst, tensordict.get(src))
+        return tensordict
+
+
+def make_state_primer(hidden_size: int, action_dim: int, state_keys=("h", "c"),
+                      noise_key="motor_noise") -> TensorDictPrimer:
+    """Primer for the carried keys (zeros at reset), to append to the env with ``InitTracker``."""
+    specs = {k: Unbounded(shape=(hidden_size,)) for k in state_keys}
+    specs[noise_key] = Unbounded(shape=(action_dim,))
+    return TensorDictPrimer(specs, default_value=0.0)
+
+
+class ActingPolicy(TensorDictSequential):
+    """The five-step acting policy; ``make_tensordict_primer()`` lets collectors prime it."""
+
+    def __init__(self, *modules, hidden_size: int, action_dim: int, state_keys=("h", "c"),
+                 noise_key="motor_noise"):
+        super().__init__(*modules)
+        self._primer_args = (hidden_size, action_dim, tuple(state_keys), noise_key)
+
+    def make_tensordict_primer(self) -> TensorDictPrimer:
+        return make_state_primer(*self._primer_args)
+
+
+def make_acting_policy(world_model: VariationalRNN, actor: TanhGaussianActorHead,
+                       planner: TensorDictModuleBase | None = None, theta: float = 0.3,
+                       observation_key: str = "observation") -> ActingPolicy:
+    """The habitual policy (``planner=None``) or the goal-directed one (a planner in slot 3).
+
+    Examples:
+        >>> from tensordict import TensorDict
+        >>> wm = VariationalRNN.for_pixels()
+        >>> policy = make_acting_policy(wm, TanhGaussianActorHead(256, 2, action_high=2.0))
+        >>> td = TensorDict({"observation": torch.zeros(12, 16, 16, dtype=torch.uint8),
+        ...     "h": torch.zeros(256), "c": torch.zeros(256), "motor_noise": torch.zeros(2),
+        ...     "is_init": torch.ones(1, dtype=torch.bool)}, [])
+        >>> policy(td)["action"].shape
+        torch.Size([2])
+    """
+    modules = [PosteriorFilter(world_model, observation_key), PriorLatent(world_model)]
+    if planner is not None:
+        modules.append(planner)
+    modules += [RecurrentFeature(world_model), MotorPolicy(actor, theta), CarryState()]
+    return ActingPolicy(*modules, hidden_size=world_model.hidden_size,
+                        action_dim=actor.action_dim)

@@ -1,0 +1,374 @@
+"""The variational RNN world model of Han, Doya & Tani (Sect. 2.2).
+
+Time convention (``DESIGN.md``): the recurrence is ``h_t = LSTM(z_t, h_{t-1})`` with no action
+and no direct observation input; the decoder ``dec(h_t)`` predicts the *next* observation
+``x_{t+1}``; the prior is ``p(z_t | h_{t-1})`` and the posterior is the postdiction
+``q(z_t | h_{t-1}, x_{t+1})``, inferred from the observation that ``h_t`` must predict.
+
+A *filter step* therefore absorbs one observation: from the carried state ``h_{t-2}`` and the
+frame ``x_t`` just observed it samples ``z_{t-1} ~ q(. | h_{t-2}, x_t)``, computes
+``h_{t-1} = LSTM(z_{t-1}, h_{t-2})`` and scores ``KL(q || p(. | h_{t-2}))`` and
+``-log p(x_t | dec(h_{t-1}))``. Summed over the frames of an episode this is the free energy of
+Eq. (5). One code path (:meth:`VariationalRNN.filter_step`) serves training, acting and planning.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+__all__ = [
+    "BernoulliDecoder",
+    "ConvEncoder",
+    "DiagonalGaussian",
+    "GaussianDecoder",
+    "LatentPosterior",
+    "LatentPrior",
+    "MLPEncoder",
+    "RecurrentStep",
+    "VariationalRNN",
+    "check_observation",
+    "gaussian_kl",
+    "observation_to_float",
+]
+
+
+def observation_to_float(x: torch.Tensor) -> torch.Tensor:
+    """Pixels stored as uint8 become floats in [0, 1]; float observations pass unchanged."""
+    if x.dtype == torch.uint8:
+        return x.float().div_(255.0)
+    if not torch.is_floating_point(x):
+        raise TypeError(
+            f"observation must be uint8 pixels or a floating tensor, got dtype {x.dtype}"
+        )
+    return x
+
+
+def check_observation(x: torch.Tensor, shape: tuple[int, ...], name: str = "observation"):
+    """Raise a ``ValueError`` naming the problem if ``x`` does not end with ``shape``."""
+    if not isinstance(x, torch.Tensor):
+        raise TypeError(f"{name} must be a torch.Tensor, got {type(x).__name__}")
+    if tuple(x.shape[-len(shape) :]) != tuple(shape) or x.ndim < len(shape):
+        raise ValueError(
+            f"{name} must have trailing shape {tuple(shape)}, got {tuple(x.shape)}"
+        )
+    if x.dtype != torch.uint8 and not torch.is_floating_point(x):
+        raise ValueError(f"{name} must be uint8 or floating point, got dtype {x.dtype}")
+
+
+def gaussian_kl(
+    loc_q: torch.Tensor, scale_q: torch.Tensor, loc_p: torch.Tensor, scale_p: torch.Tensor
+) -> torch.Tensor:
+    """``KL(N(loc_q, scale_q^2) || N(loc_p, scale_p^2))`` summed over the last dimension."""
+    var_ratio = (scale_q / scale_p).pow(2)
+    t1 = ((loc_q - loc_p) / scale_p).pow(2)
+    return 0.5 * (var_ratio + t1 - 1.0 - var_ratio.log()).sum(-1)
+
+
+class DiagonalGaussian(nn.Module):
+    """MLP head giving a diagonal Gaussian with ``tanh``-bounded mean and softplus scale.
+
+    The mean lives in [-1, 1] because the planner's ``z^AIf = tanh(A^mu)`` does (appendix
+    A.2.3); the scale is ``softplus(.) + min_scale``.
+    """
+
+    def __init__(self, in_features: int, z_dim: int, hidden: int, min_scale: float = 1e-2):
+        super().__init__()
+        self.net = nn.Sequential(
+            nn.Linear(in_features, hidden), nn.ReLU(), nn.Linear(hidden, 2 * z_dim)
+        )
+        self.min_scale = min_scale
+
+    def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        loc, scale = self.net(x).chunk(2, -1)
+        return torch.tanh(loc), F.softplus(scale) + self.min_scale
+
+
+class LatentPrior(nn.Module):
+    """``p(z_t | h_{t-1})`` (Sect. 2.2, Eq. 3): returns ``(loc, scale)``."""
+
+    def __init__(self, hidden_size: int, z_dim: int, mlp_size: int = 256, min_scale=1e-2):
+        super().__init__()
+        self.head = DiagonalGaussian(hidden_size, z_dim, mlp_size, min_scale)
+
+    def forward(self, h: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        return self.head(h)
+
+
+class LatentPosterior(nn.Module):
+    """Postdiction ``q(z_t | h_{t-1}, x_{t+1})`` (Sect. 2.2, Eq. 2, DESIGN.md's indices).
+
+    Takes the previous RNN state and the *embedding* of the observation the new state must
+    predict; returns ``(loc, scale)``.
+    """
+
+    def __init__(
+        self, hidden_size: int, embed_size: int, z_dim: int, mlp_size: int = 256, min_scale=1e-2
+    ):
+        super().__init__()
+        self.head = DiagonalGaussian(hidden_size + embed_size, z_dim, mlp_size, min_scale)
+
+    def forward(self, h: torch.Tensor, embedding: torch.Tensor):
+        return self.head(torch.cat([h, embedding], -1))
+
+
+class RecurrentStep(nn.Module):
+    """``h_t = LSTM(z_t, h_{t-1})`` (Sect. 2.2, Eq. 1), shared by prior and posterior branches."""
+
+    def __init__(self, z_dim: int, hidden_size: int):
+        super().__init__()
+        self.cell = nn.LSTMCell(z_dim, hidden_size)
+        self.hidden_size = hidden_size
+
+    def forward(self, z: torch.Tensor, h: torch.Tensor, c: torch.Tensor):
+        batch = z.shape[:-1]
+        h, c = self.cell(z.reshape(-1, z.shape[-1]), (h.reshape(-1, h.shape[-1]),
+                                                      c.reshape(-1, c.shape[-1])))
+        return h.reshape(*batch, -1), c.reshape(*batch, -1)
+
+
+def _flatten_apply(fn, x: torch.Tensor, event_dims: int) -> torch.Tensor:
+    batch = x.shape[: x.ndim - event_dims]
+    y = fn(x.reshape(-1, *x.shape[x.ndim - event_dims :]))
+    return y.reshape(*batch, *y.shape[1:])
+
+
+class ConvEncoder(nn.Module):
+    """Embeds ``C x 16 x 16`` frames (uint8 or [0, 1] floats) with two stride-2 convolutions."""
+
+    def __init__(self, obs_shape=(12, 16, 16), channels=(32, 64), embed_size: int = 256):
+        super().__init__()
+        c, hgt, wid = obs_shape
+        self.obs_shape = tuple(obs_shape)
+        self.convs = nn.Sequential(
+            nn.Conv2d(c, channels[0], 4, 2, 1), nn.ReLU(),
+            nn.Conv2d(channels[0], channels[1], 4, 2, 1), nn.ReLU(), nn.Flatten(),
+        )
+        self.fc = nn.Linear(channels[1] * (hgt // 4) * (wid // 4), embed_size)
+        self.embed_size = embed_size
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        check_observation(x, self.obs_shape)
+        x = observation_to_float(x)
+        return _flatten_apply(lambda v: F.relu(self.fc(self.convs(v))), x, 3)
+
+
+class MLPEncoder(nn.Module):
+    """Embeds vector observations of shape ``[obs_dim]``."""
+
+    def __init__(self, obs_dim: int, embed_size: int = 128, hidden: int = 128):
+        super().__init__()
+        self.obs_shape = (obs_dim,)
+        self.net = nn.Sequential(
+            nn.Linear(obs_dim, hidden), nn.ReLU(), nn.Linear(hidden, embed_size), nn.ReLU()
+        )
+        self.embed_size = embed_size
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        check_observation(x, self.obs_shape)
+        return self.net(observation_to_float(x))
+
+
+class BernoulliDecoder(nn.Module):
+    """``x_{t+1} = sigmoid(mu_x)``, ``mu_x = dec(h_t)`` (Sect. 2.2, Eq. 4): pixel logits.
+
+    The likelihood interface shared with :class:`GaussianDecoder`: ``forward(h)`` returns the
+    distribution parameters, ``log_prob(params, x)`` the log-likelihood summed over observation
+    elements (Bernoulli cross-entropy, as the paper), ``mean(params)`` the predicted frame.
+    """
+
+    def __init__(self, hidden_size: int, obs_shape=(12, 16, 16), channels=(64, 32)):
+        super().__init__()
+        c, hgt, wid = obs_shape
+        self.obs_shape = tuple(obs_shape)
+        self.base = (channels[0], hgt // 4, wid // 4)
+        self.fc = nn.Linear(hidden_size, channels[0] * (hgt // 4) * (wid // 4))
+        self.deconvs = nn.Sequential(
+            nn.ReLU(),
+            nn.ConvTranspose2d(channels[0], channels[1], 4, 2, 1), nn.ReLU(),
+            nn.ConvTranspose2d(channels[1], c, 4, 2, 1),
+        )
+
+    def forward(self, h: torch.Tensor) -> torch.Tensor:
+        return _flatten_apply(lambda v: self.deconvs(self.fc(v).view(-1, *self.base)), h, 1)
+
+    def log_prob(self, logits: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
+        target = observation_to_float(x)
+        nll = F.binary_cross_entropy_with_logits(logits, target.expand_as(logits),
+                                                 reduction="none")
+        return -nll.flatten(-len(self.obs_shape)).sum(-1)
+
+    def mean(self, logits: torch.Tensor) -> torch.Tensor:
+        return torch.sigmoid(logits)
+
+    @property
+    def event_numel(self) -> int:
+        return math.prod(self.obs_shape)
+
+
+class GaussianDecoder(nn.Module):
+    """Gaussian likelihood for vector observations, same interface as :class:`BernoulliDecoder`.
+
+    ``forward(h)`` returns ``[..., 2 * obs_dim]`` (mean and log-scale); the scale is learned per
+    element and bounded below by ``min_scale``.
+    """
+
+    def __init__(self, hidden_size: int, obs_dim: int, hidden: int = 128, min_scale=1e-2):
+        super().__init__()
+        self.obs_shape = (obs_dim,)
+        self.net = nn.Sequential(
+            nn.Linear(hidden_size, hidden), nn.ReLU(), nn.Linear(hidden, 2 * obs_dim)
+        )
+        self.min_scale = min_scale
+
+    def forward(self, h: torch.Tensor) -> torch.Tensor:
+        return self.net(h)
+
+    def _split(self, params):
+        loc, raw = params.chunk(2, -1)
+        return loc, F.softplus(raw) + self.min_scale
+
+    def log_prob(self, params: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
+        loc, scale = self._split(params)
+        x = observation_to_float(x)
+        lp = -0.5 * ((x - loc) / scale).pow(2) - scale.log() - 0.5 * math.log(2 * math.pi)
+        return lp.sum(-1)
+
+    def mean(self, params: torch.Tensor) -> torch.Tensor:
+        return self._split(params)[0]
+
+    @property
+    def event_numel(self) -> int:
+        return self.obs_shape[0]
+
+
+@dataclass
+class FilterOutput:
+    """What one filter step (or a whole filtered sequence) returns; all tensors ``[..., *]``."""
+
+    h: torch.Tensor  # h_{t-1}, the state after absorbing x_t
+    c: torch.Tensor
+    z: torch.Tensor  # posterior sample z_{t-1}
+    posterior_loc: torch.Tensor
+    posterior_scale: torch.Tensor
+    prior_loc: torch.Tensor
+    prior_scale: torch.Tensor
+    kl: torch.Tensor  # KL(q(z_{t-1}) || p(z_{t-1})), summed over z
+
+
+class VariationalRNN(nn.Module):
+    """Container of the world-model parts with the sequence functions built on them.
+
+    Args:
+        encoder (nn.Module): observation embedding (:class:`ConvEncoder`, :class:`MLPEncoder`);
+            must expose ``embed_size`` and ``obs_shape``.
+        decoder (nn.Module): likelihood of the next observation (:class:`BernoulliDecoder`,
+            :class:`GaussianDecoder`): ``forward``, ``log_prob``, ``mean``.
+        z_dim (int): latent size. hidden_size (int): LSTM size (256 is the authors' habit).
+        mlp_size (int): width of the prior/posterior MLPs. min_scale (float): scale floor.
+
+    Examples:
+        >>> model = VariationalRNN.for_pixels()
+        >>> x = torch.randint(0, 256, (4, 10, 12, 16, 16), dtype=torch.uint8)
+        >>> out = model.filter(x)
+        >>> out.h.shape, out.kl.shape
+        (torch.Size([4, 10, 256]), torch.Size([4, 10]))
+    """
+
+    def __init__(self, encoder, decoder, z_dim=16, hidden_size=256, mlp_size=256, min_scale=1e-2):
+        super().__init__()
+        self.encoder = encoder
+        self.decoder = decoder
+        self.prior = LatentPrior(hidden_size, z_dim, mlp_size, min_scale)
+        self.posterior = LatentPosterior(hidden_size, encoder.embed_size, z_dim, mlp_size,
+                                         min_scale)
+        self.rnn = RecurrentStep(z_dim, hidden_size)
+        self.z_dim = z_dim
+        self.hidden_size = hidden_size
+
+    @classmethod
+    def for_pixels(cls, obs_shape=(12, 16, 16), z_dim=16, hidden_size=256, embed_size=256,
+                   **kwargs) -> VariationalRNN:
+        """The maze model: conv encoder, Bernoulli deconv decoder (the paper's likelihood)."""
+        return cls(ConvEncoder(obs_shape, embed_size=embed_size),
+                   BernoulliDecoder(hidden_size, obs_shape), z_dim, hidden_size, **kwargs)
+
+    @classmethod
+    def for_vectors(cls, obs_dim: int, z_dim=8, hidden_size=128, embed_size=128,
+                    **kwargs) -> VariationalRNN:
+        """A model for vector observations with a Gaussian likelihood."""
+        return cls(MLPEncoder(obs_dim, embed_size), GaussianDecoder(hidden_size, obs_dim),
+                   z_dim, hidden_size, **kwargs)
+
+    @property
+    def obs_shape(self) -> tuple[int, ...]:
+        return tuple(self.encoder.obs_shape)
+
+    def initial_state(self, batch_shape=(), device=None):
+        shape = (*batch_shape, self.hidden_size)
+        return torch.zeros(shape, device=device), torch.zeros(shape, device=device)
+
+    # --- one step -------------------------------------------------------------------------
+    def filter_step(self, h, c, embedding, sample: bool = True) -> FilterOutput:
+        """Absorb one embedded observation: ``z ~ q(. | h, e)``, ``h' = LSTM(z, h)``."""
+        prior_loc, prior_scale = self.prior(h)
+        post_loc, post_scale = self.posterior(h, embedding)
+        z = post_loc + post_scale * torch.randn_like(post_loc) if sample else post_loc
+        h_new, c_new = self.rnn(z, h, c)
+        kl = gaussian_kl(post_loc, post_scale, prior_loc, prior_scale)
+        return FilterOutput(h_new, c_new, z, post_loc, post_scale, prior_loc, prior_scale, kl)
+
+    def prior_step(self, h, c, sample: bool = True):
+        """``z ~ p(. | h)``, ``h' = LSTM(z, h)``; returns ``(h', c', z, loc, scale)``."""
+        loc, scale = self.prior(h)
+        z = loc + scale * torch.randn_like(loc) if sample else loc
+        h_new, c_new = self.rnn(z, h, c)
+        return h_new, c_new, z, loc, scale
+
+    # --- sequences ------------------------------------------------------------------------
+    def filter(self, observations, h=None, c=None, is_init=None, sample=True) -> FilterOutput:
+        """Filter ``[B, T, *obs]`` observations with the posterior from state ``(h, c)``.
+
+        ``is_init`` (``[B, T]`` bool, optional) zeroes the state before frames that start an
+        episode. Returns a :class:`FilterOutput` whose tensors are ``[B, T, *]``: entry ``t``
+        is the state after absorbing frame ``t`` and the KL of that frame's latent.
+        """
+        check_observation(observations, self.obs_shape)
+        B, T = observations.shape[:2]
+        if h is None:
+            h, c = self.initial_state((B,), observations.device)
+        embeddings = self.encoder(observations)  # batched over time: one conv call
+        outs = []
+        for t in range(T):
+            if is_init is not None:
+                keep = (~is_init[:, t]).unsqueeze(-1).to(h.dtype)
+                h, c = h * keep, c * keep
+            out = self.filter_step(h, c, embeddings[:, t], sample)
+            h, c = out.h, out.c
+            outs.append(out)
+        return FilterOutput(*(torch.stack([getattr(o, f) for o in outs], 1)
+                              for f in FilterOutput.__dataclass_fields__))
+
+    def imagine(self, h, c, horizon: int | None = None, z=None, sample=True):
+        """Roll the model forward from ``(h, c)`` with the prior, or with given ``z [B, N, z]``.
+
+        Returns ``(h_seq [B, N, H], predicted_params [B, N, *])``: ``predicted_params[:, k]``
+        are the decoder's parameters for the observation ``k + 1`` steps after the one ``h``
+        already predicts.
+        """
+        if z is None and horizon is None:
+            raise ValueError("imagine needs a horizon or a z sequence")
+        steps = z.shape[-2] if z is not None else horizon
+        hs = []
+        for k in range(steps):
+            if z is None:
+                h, c, *_ = self.prior_step(h, c, sample)
+            else:
+                h, c = self.rnn(z[..., k, :], h, c)
+            hs.append(h)
+        h_seq = torch.stack(hs, -2)
+        return h_seq, self.decoder(h_seq)

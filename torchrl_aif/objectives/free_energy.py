@@ -1,0 +1,78 @@
+"""Free-energy loss of the world model (paper Sect. 2.2, Eq. 5)."""
+
+from __future__ import annotations
+
+import torch
+from tensordict import TensorDict, TensorDictBase
+from torchrl.objectives import LossModule
+
+from torchrl_aif.modules.world_model import VariationalRNN
+
+__all__ = ["FreeEnergyLoss", "masked_mean"]
+
+
+def masked_mean(x: torch.Tensor, mask: torch.Tensor | None) -> torch.Tensor:
+    if mask is None:
+        return x.mean()
+    mask = mask.to(x.dtype)
+    return (x * mask).sum() / mask.sum().clamp_min(1.0)
+
+
+class FreeEnergyLoss(LossModule):
+    """``F = sum_t KL(q(z_t) || p(z_t)) - E_q log p(x_{t+1} | h_t)`` on ``[B, T]`` slices.
+
+    Filters the slice's observations with the posterior from the state stored under
+    ``state_keys`` at its first frame (recomputed by :class:`~torchrl_aif.data.BurnIn` for
+    slices that start mid-episode), so entry ``t`` scores ``KL(q(z_{t-1}) || p(z_{t-1}))`` and
+    ``-log p(x_t | h_{t-1})`` (DESIGN.md's indices). The log-likelihood is the decoder's
+    (Bernoulli for pixels, Gaussian for vectors) summed over observation elements; both parts
+    are averaged over valid (``mask_key``) batch and time entries.
+
+    Args:
+        world_model (VariationalRNN): the model to train.
+        kl_weight (float): weight of the KL term (1 is the free energy). Default 1.
+        observation_key, state_keys, mask_key: tensordict keys.
+        belief_keys: where the filtered states are written (for losses that reuse them).
+
+    Returns a TensorDict with ``loss_kl`` (weighted), ``loss_nll``, ``kl``,
+    ``nll_per_element`` and ``free_energy`` (per frame, unweighted).
+
+    Examples:
+        >>> wm = VariationalRNN.for_vectors(3)
+        >>> td = TensorDict({"observation": torch.randn(2, 5, 3), "h": torch.zeros(2, 5, 128),
+        ...                  "c": torch.zeros(2, 5, 128)}, [2, 5])
+        >>> sorted(FreeEnergyLoss(wm)(td).keys())[:2]
+        ['free_energy', 'kl']
+    """
+
+    def __init__(self, world_model: VariationalRNN, kl_weight: float = 1.0,
+                 observation_key="observation", state_keys=("h", "c"),
+                 mask_key=("collector", "mask"), belief_keys=("belief_h", "belief_c"),
+                 sample: bool = True):
+        super().__init__()
+        self.world_model = world_model
+        self.kl_weight = float(kl_weight)
+        self.observation_key = observation_key
+        self.state_keys = tuple(state_keys)
+        self.mask_key = mask_key
+        self.belief_keys = tuple(belief_keys)
+        self.sample = sample
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDict:
+        if tensordict.ndim != 2:
+            raise ValueError(f"FreeEnergyLoss expects a [B, T] tensordict, got batch size "
+                             f"{tuple(tensordict.batch_size)}")
+        obs = tensordict.get(self.observation_key)
+        h0 = tensordict.get(self.state_keys[0])[:, 0]
+        c0 = tensordict.get(self.state_keys[1])[:, 0]
+        out = self.world_model.filter(obs, h0, c0, sample=self.sample)
+        nll = -self.world_model.decoder.log_prob(self.world_model.decoder(out.h), obs)
+        tensordict.set(self.belief_keys[0], out.h)
+        tensordict.set(self.belief_keys[1], out.c)
+        mask = tensordict.get(self.mask_key, None)
+        kl, nll = masked_mean(out.kl, mask), masked_mean(nll, mask)
+        numel = self.world_model.decoder.event_numel
+        return TensorDict({
+            "loss_kl": self.kl_weight * kl, "loss_nll": nll, "kl": kl.detach(),
+            "nll_per_element": nll.detach() / numel, "free_energy": (kl + nll).detach(),
+        }, [])

@@ -1,0 +1,129 @@
+"""SAC v1 on RNN features, with gradients into the world model (paper Sect. 2.3)."""
+
+from __future__ import annotations
+
+import copy
+
+import torch
+from tensordict import TensorDict, TensorDictBase
+from torch import nn
+from torch.func import functional_call
+
+from torchrl_aif.modules.sac import QValueHead, TanhGaussianActorHead, ValueHead
+from torchrl_aif.modules.world_model import VariationalRNN
+from torchrl_aif.objectives.free_energy import FreeEnergyLoss, masked_mean
+
+__all__ = ["JointWorldModelSACLoss", "SACv1Loss"]
+
+
+class SACv1Loss(nn.Module):
+    """Soft actor-critic with a state-value network (Haarnoja et al. 2018, with the adaptive
+    temperature of 2019), on precomputed features.
+
+    The features carry gradient into whatever produced them (the RNN): the Q loss, the value
+    loss and the actor loss all back-propagate through ``feature``. Bootstrap targets
+    ``r + gamma (1 - terminated) V_target(s')`` use a Polyak-averaged copy of ``V`` on detached
+    next features and carry no gradient. In the actor loss the Q parameters are detached (the
+    actor must not train the critics) but the path through the feature is kept.
+
+    Args:
+        actor, qvalue, value: the heads. gamma (float): 0.8 as in the paper (A.2.2).
+        target_entropy (float | "auto"): "auto" is ``-|A|``. init_alpha (float): 1.0.
+        tau (float): Polyak factor of :meth:`update_target` (0.005 as Haarnoja et al.).
+    """
+
+    def __init__(self, actor: TanhGaussianActorHead, qvalue: QValueHead, value: ValueHead,
+                 gamma: float = 0.8, target_entropy="auto", init_alpha: float = 1.0,
+                 tau: float = 0.005):
+        super().__init__()
+        self.actor, self.qvalue, self.value = actor, qvalue, value
+        self.target_value = copy.deepcopy(value).requires_grad_(False)
+        self.gamma, self.tau = float(gamma), float(tau)
+        if target_entropy == "auto":
+            target_entropy = -float(actor.action_dim)
+        self.target_entropy = float(target_entropy)
+        self.log_alpha = nn.Parameter(torch.tensor(float(init_alpha)).log())
+
+    @property
+    def alpha(self) -> torch.Tensor:
+        return self.log_alpha.exp().detach()
+
+    def forward(self, feature, action, reward, next_feature, terminated, mask=None):
+        alpha = self.alpha
+        with torch.no_grad():
+            target = reward + self.gamma * (~terminated).to(reward.dtype) * \
+                self.target_value(next_feature)
+        q = self.qvalue(feature, action)
+        loss_q = 0.5 * masked_mean(((q - target) ** 2).sum(-1), mask)
+
+        new_action, log_prob = self.actor.sample(feature)
+        frozen_q = {k: v.detach() for k, v in self.qvalue.named_parameters()}
+        q_new = functional_call(self.qvalue, frozen_q, (feature, new_action)).min(-1).values
+        loss_actor = masked_mean(alpha * log_prob - q_new, mask)
+
+        v_target = (q_new - alpha * log_prob).detach()
+        loss_value = 0.5 * masked_mean((self.value(feature).squeeze(-1) - v_target) ** 2, mask)
+        loss_alpha = -masked_mean(self.log_alpha * (log_prob.detach() + self.target_entropy),
+                                  mask)
+        return TensorDict({
+            "loss_qvalue": loss_q, "loss_actor": loss_actor, "loss_value": loss_value,
+            "loss_alpha": loss_alpha, "alpha": alpha, "entropy": -masked_mean(
+                log_prob.detach(), mask), "q_mean": masked_mean(q.detach().mean(-1), mask),
+        }, [])
+
+    @torch.no_grad()
+    def update_target(self):
+        for p_t, p in zip(self.target_value.parameters(), self.value.parameters(), strict=True):
+            p_t.lerp_(p, self.tau)
+
+
+class JointWorldModelSACLoss(nn.Module):
+    """The learning phase's loss (Sect. 2.3): free energy + SAC v1 on the RNN state.
+
+    On a ``[B, T]`` slice: the posterior filter gives the belief ``h_{t-1}`` of every frame
+    (:class:`FreeEnergyLoss`); the RL state is ``s_t = LSTM(z^p_t, h_{t-1})`` with the prior
+    latent ``z^p_t ~ p(. | h_{t-1})`` (reparameterised, so RL gradients reach the prior, the
+    posterior, the encoder and the LSTM); ``s_{t+1}`` comes from one more filter step on
+    ``("next", observation)`` without gradient.
+
+    Returns the union of both losses' outputs; sum the ``loss_*`` entries and back-propagate once.
+    """
+
+    def __init__(self, world_model: VariationalRNN, sac: SACv1Loss, kl_weight: float = 1.0,
+                 observation_key="observation", action_key="action", reward_key="reward",
+                 terminated_key="terminated", mask_key=("collector", "mask"), rl_weight=1.0):
+        super().__init__()
+        self.world_model = world_model
+        self.sac = sac
+        self.free_energy = FreeEnergyLoss(world_model, kl_weight, observation_key,
+                                          mask_key=mask_key)
+        self.keys = (observation_key, action_key, reward_key, terminated_key, mask_key)
+        self.rl_weight = float(rl_weight)
+
+    def rl_features(self, belief_h, belief_c):
+        h, _, _, _, _ = self.world_model.prior_step(belief_h, belief_c, sample=True)
+        return h
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDict:
+        obs_key, action_key, reward_key, term_key, mask_key = self.keys
+        out = self.free_energy(tensordict)
+        bh, bc = tensordict.get("belief_h"), tensordict.get("belief_c")
+        feature = self.rl_features(bh, bc)
+        with torch.no_grad():
+            wm = self.world_model
+            nxt = wm.filter_step(bh, bc, wm.encoder(tensordict.get(("next", obs_key))))
+            next_feature = self.rl_features(nxt.h, nxt.c)
+        mask = tensordict.get(mask_key, None)
+        reward = tensordict.get(("next", reward_key)).squeeze(-1)
+        terminated = tensordict.get(("next", term_key)).squeeze(-1)
+        sac = self.sac(feature, tensordict.get(action_key), reward, next_feature, terminated,
+                       mask)
+        if self.rl_weight != 1.0:
+            for k in ("loss_qvalue", "loss_actor", "loss_value"):
+                sac[k] = sac[k] * self.rl_weight
+        out.update(sac)
+        return out
+
+    @staticmethod
+    def total(losses: TensorDictBase) -> torch.Tensor:
+        return sum(v for k, v in losses.items() if k.startswith("loss_"))
