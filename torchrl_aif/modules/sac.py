@@ -65,6 +65,10 @@ class TanhGaussianActorHead(nn.Module):
                  hidden=(256, 256), log_std_bounds=(-20.0, 2.0)):
         super().__init__()
         self.net = mlp(feature_size, 2 * action_dim, hidden)
+        # A zero last layer makes the untrained policy a = high * tanh(eps): pure (correlated)
+        # motor noise, which is the random-exploration phase of the learning phase.
+        nn.init.zeros_(self.net[-1].weight)
+        nn.init.zeros_(self.net[-1].bias)
         self.action_high = float(action_high)
         self.log_std_bounds = log_std_bounds
         self.action_dim = action_dim

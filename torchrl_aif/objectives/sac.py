@@ -52,9 +52,9 @@ class SACv1Loss(nn.Module):
         alpha = self.alpha
         with torch.no_grad():
             target = reward + self.gamma * (~terminated).to(reward.dtype) * \
-                self.target_value(next_feature)
+                self.target_value(next_feature).squeeze(-1)
         q = self.qvalue(feature, action)
-        loss_q = 0.5 * masked_mean(((q - target) ** 2).sum(-1), mask)
+        loss_q = 0.5 * masked_mean(((q - target.unsqueeze(-1)) ** 2).sum(-1), mask)
 
         new_action, log_prob = self.actor.sample(feature)
         frozen_q = {k: v.detach() for k, v in self.qvalue.named_parameters()}

@@ -1,0 +1,324 @@
+"""Habitual behaviour in the maze: a variational RNN world model and SAC, trained jointly.
+
+Han, Doya & Tani, "Goal-Directed Planning by Reinforcement Learning and Active Inference",
+learning phase (Sect. 2.2-2.3, appendix A.2). Reads top to bottom: config, logger, env, agent,
+replay buffer, collector, then one loop that collects, updates, evaluates and checkpoints.
+
+    python recipes/maze_sac_vrnn.py                                  # the paper's settings
+    python recipes/maze_sac_vrnn.py preset=smoke logger=csv run_dir=runs/smoke
+    python recipes/maze_sac_vrnn.py resume=runs/smoke                # continue a killed run
+
+Every field of :class:`Config` can be set as ``key=value`` (dotted for sections).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import json
+import random
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Literal
+
+import numpy as np
+import torch
+import tqdm
+from torchrl.collectors import Collector
+from torchrl.envs.utils import ExplorationType, set_exploration_type
+
+from torchrl_aif.data import REPLAY_KEYS, make_sequence_replay_buffer, replay_capacity
+from torchrl_aif.envs import MazeLayout, make_maze_env
+from torchrl_aif.evaluation import evaluate_policy, json_safe, records_to_json
+from torchrl_aif.evaluation.plots import plot_learning_curve, plot_trajectories
+from torchrl_aif.modules import VariationalRNN, make_state_primer
+from torchrl_aif.trainers import HabitualAgent, JointUpdater
+from torchrl_aif.utils import CheckpointManager, apply_overrides, config_from_dict
+from torchrl_aif.utils.config import ConfigError, config_to_dict
+
+
+# --- configuration: the paper's values as defaults ------------------------------------------
+@dataclass(frozen=True)
+class ModelConfig:
+    z_dim: int = 16  # not given by the paper; see README "Design decisions"
+    hidden_size: int = 256  # LSTM size, the authors' habit
+    embed_size: int = 256  # conv encoder output
+    mlp_size: int = 256  # prior / posterior MLP width
+    sac_hidden: tuple[int, ...] = (256, 256)  # Haarnoja et al. (2019)
+    kl_weight: float = 1.0  # free energy, Eq. (5)
+
+
+@dataclass(frozen=True)
+class OptimConfig:
+    lr: float = 3e-4  # Adam, A.2.2
+    alpha_lr: float = 3e-4
+    gamma: float = 0.8  # A.2.2
+    tau: float = 0.005  # Polyak factor of the target V (Haarnoja et al.)
+    init_alpha: float = 1.0
+    max_grad_norm: float | None = 100.0  # global-norm clip of the joint gradient; none = off
+
+
+@dataclass(frozen=True)
+class CollectorConfig:
+    total_frames: int = 300_000
+    random_frames: int = 10_000  # exploration with the untrained policy before any update
+    frames_per_batch: int = 30
+    update_every: int = 3  # one world-model + one SAC step every 3 env steps (A.2.2)
+    ou_theta: float = 0.3  # motor noise inverse time-scale (A.2.2)
+
+
+@dataclass(frozen=True)
+class ReplayConfig:
+    max_episodes: int = 2500  # A.2.2
+    num_slices: int = 8
+    slice_len: int = 16
+    on_disk: bool = False  # memory-mapped storage in the run directory
+
+
+@dataclass(frozen=True)
+class EvalConfig:
+    every_frames: int = 10_000
+    episodes: int = 20
+    final_episodes: int = 100
+    seed: int = 10_000
+
+
+@dataclass(frozen=True)
+class Config:
+    preset: str = "paper"
+    seed: int = 0
+    device: str = "cpu"
+    run_dir: str | None = None  # default: runs/maze_sac_vrnn/<preset>-seed<seed>
+    resume: str | None = None  # a run directory to continue from its last checkpoint
+    logger: Literal["wandb", "csv", "none"] = "wandb"
+    wandb_project: str = "torchrl_aif"
+    checkpoint_every: int = 20_000
+    max_steps: int = 40  # episode time limit (env)
+    progress: bool = True
+    model: ModelConfig = field(default_factory=ModelConfig)
+    optim: OptimConfig = field(default_factory=OptimConfig)
+    collector: CollectorConfig = field(default_factory=CollectorConfig)
+    replay: ReplayConfig = field(default_factory=ReplayConfig)
+    eval: EvalConfig = field(default_factory=EvalConfig)
+
+
+PRESETS = {
+    "paper": [],
+    # The whole pipeline in well under 2 minutes on 2 CPU cores (tests use it).
+    "smoke": ["collector.total_frames=300", "collector.random_frames=90",
+              "collector.frames_per_batch=30", "eval.every_frames=150", "eval.episodes=2",
+              "eval.final_episodes=4", "checkpoint_every=150", "model.z_dim=4",
+              "model.hidden_size=32", "model.embed_size=32", "model.mlp_size=32",
+              "model.sac_hidden=(32,32)", "replay.max_episodes=50"],
+}
+
+
+def parse_config(argv: list[str]) -> Config:
+    presets = [a.split("=", 1)[1] for a in argv if a.startswith("preset=")]
+    preset = presets[-1] if presets else "paper"
+    if preset not in PRESETS:
+        raise ConfigError(f"unknown preset {preset!r} (known: {sorted(PRESETS)})")
+    resume = [a.split("=", 1)[1] for a in argv if a.startswith("resume=")]
+    if resume:  # a resumed run keeps its saved configuration
+        saved = json.loads((Path(resume[-1]) / "config.json").read_text())
+        cfg = config_from_dict(Config, saved)
+        return dataclasses.replace(cfg, resume=resume[-1], run_dir=resume[-1])
+    return apply_overrides(Config(), PRESETS[preset] + list(argv))
+
+
+# --- builders ------------------------------------------------------------------------------
+def make_env(cfg: Config, seed: int, with_primer: bool = True):
+    layout = dataclasses.replace(MazeLayout.paper(), max_steps=cfg.max_steps)
+    env = make_maze_env(layout=layout)
+    if with_primer:
+        env.append_transform(make_state_primer(cfg.model.hidden_size, 2))
+    env.set_seed(seed)
+    return env
+
+
+def make_agent(cfg: Config, obs_shape) -> HabitualAgent:
+    m, o = cfg.model, cfg.optim
+    world_model = VariationalRNN.for_pixels(obs_shape, z_dim=m.z_dim, hidden_size=m.hidden_size,
+                                            embed_size=m.embed_size, mlp_size=m.mlp_size)
+    return HabitualAgent(world_model, action_dim=2, action_high=2.0, gamma=o.gamma,
+                         hidden=m.sac_hidden, ou_theta=cfg.collector.ou_theta,
+                         kl_weight=m.kl_weight, tau=o.tau, init_alpha=o.init_alpha
+                         ).to(cfg.device)
+
+
+def make_logger(cfg: Config, run_dir: Path):
+    if cfg.logger == "none":
+        return None
+    name = run_dir.name
+    if cfg.logger == "csv":
+        from torchrl.record.loggers.csv import CSVLogger
+        return CSVLogger(exp_name=name, log_dir=str(run_dir / "logs"))
+    from torchrl.record.loggers.wandb import WandbLogger
+    return WandbLogger(exp_name=name, offline=True, save_dir=str(run_dir), project=cfg.wandb_project,
+                       config=config_to_dict(cfg))
+
+
+def rng_state() -> dict:
+    return {"torch": torch.get_rng_state(), "numpy": np.random.get_state(),
+            "python": random.getstate()}
+
+
+def set_rng_state(state: dict) -> None:
+    torch.set_rng_state(state["torch"])
+    np.random.set_state(state["numpy"])
+    random.setstate(state["python"])
+
+
+# --- the run -------------------------------------------------------------------------------
+def main(argv: list[str]) -> dict:
+    cfg = parse_config(argv)
+    run_dir = Path(cfg.run_dir or f"runs/maze_sac_vrnn/{cfg.preset}-seed{cfg.seed}")
+    run_dir.mkdir(parents=True, exist_ok=True)
+    if not cfg.resume:
+        (run_dir / "config.json").write_text(json.dumps(config_to_dict(cfg), indent=2))
+    print(json.dumps(config_to_dict(cfg), indent=2))
+    torch.manual_seed(cfg.seed)
+    np.random.seed(cfg.seed)
+    random.seed(cfg.seed)
+
+    logger = make_logger(cfg, run_dir)
+    eval_env = make_env(cfg, cfg.eval.seed)
+    agent = make_agent(cfg, eval_env.observation_spec["observation"].shape)
+    policy = agent.policy()
+    capacity = replay_capacity(cfg.replay.max_episodes, cfg.max_steps)
+    replay_buffer = make_sequence_replay_buffer(
+        capacity, cfg.replay.num_slices, cfg.replay.slice_len,
+        scratch_dir=str(run_dir / "replay_storage") if cfg.replay.on_disk else None)
+    updater = JointUpdater(agent, replay_buffer, lr=cfg.optim.lr, alpha_lr=cfg.optim.alpha_lr,
+                           max_grad_norm=cfg.optim.max_grad_norm, device=cfg.device)
+    checkpoints = CheckpointManager(run_dir)
+    counters = {"frames": 0, "episodes": 0, "traj_offset": 0, "resumes": 0}
+    history: list[dict] = []  # one record per training episode / evaluation, for the curves
+    if cfg.resume:
+        state = checkpoints.load(replay_buffer)
+        agent.load_state_dict(state["agent"])
+        updater.load_state_dict(state["updater"])
+        counters, history = state["counters"], state["history"]
+        counters["resumes"] += 1
+        set_rng_state(state["rng"])
+        print(f"resumed from {checkpoints.latest()} at {counters['frames']} frames")
+    write_history(run_dir, history)
+
+    c = cfg.collector
+    remaining = c.total_frames - counters["frames"]
+    if remaining > 0:
+        collector = Collector(
+            functools.partial(make_env, cfg, cfg.seed + 1000 * counters["resumes"]), policy,
+            frames_per_batch=c.frames_per_batch, total_frames=remaining,
+            policy_device=cfg.device, storing_device="cpu", env_device="cpu",
+            auto_register_policy_transforms=False)
+        train(cfg, run_dir, collector, updater, policy, eval_env, replay_buffer, checkpoints,
+              counters, history, logger)
+        collector.shutdown()
+    return finish(cfg, run_dir, agent, policy, eval_env, history, logger)
+
+
+def train(cfg, run_dir, collector, updater, policy, eval_env, replay_buffer, checkpoints,
+          counters, history, logger):
+    c = cfg.collector
+    bar = tqdm.tqdm(total=c.total_frames, initial=counters["frames"], unit="frame",
+                    disable=not cfg.progress, dynamic_ncols=True)
+    running_collisions, recent_success = 0, []
+    start, start_frames = time.perf_counter(), counters["frames"]
+    for batch in collector:
+        batch = batch.reshape(-1)
+        traj = batch.get(("collector", "traj_ids")) + counters["traj_offset"]
+        batch.set(("collector", "traj_ids"), traj)
+        replay_buffer.extend(batch.select(*REPLAY_KEYS))
+        counters["frames"] += batch.numel()
+        bar.update(batch.numel())
+        # Episode statistics, in time order (one env).
+        for t in range(batch.numel()):
+            running_collisions += int(batch["next", "collision"][t])
+            if bool(batch["next", "done"][t]):
+                success = bool(batch["next", "terminated"][t])
+                counters["episodes"] += 1
+                recent_success = (recent_success + [success])[-20:]
+                rec = {"kind": "train", "frames": counters["frames"], "success": success,
+                       "return": float(batch["next", "episode_reward"][t]),
+                       "length": int(batch["next", "step_count"][t]),
+                       "collisions": running_collisions}
+                history.append(rec)
+                log(logger, {f"train/{k}": v for k, v in rec.items() if k != "kind"},
+                    counters["frames"])
+                running_collisions = 0
+        metrics = {}
+        if counters["frames"] - batch.numel() >= c.random_frames:  # this batch is past it
+            for _ in range(batch.numel() // c.update_every):
+                metrics = updater.step()
+        fps = (counters["frames"] - start_frames) / (time.perf_counter() - start)
+        if metrics:
+            log(logger, {**{f"loss/{k}": v for k, v in metrics.items()}, "train/fps": fps},
+                counters["frames"])
+        bar.set_postfix(fps=f"{fps:.0f}", success=f"{np.mean(recent_success or [0]):.2f}",
+                        updates=updater.updates)
+        if counters["frames"] // cfg.eval.every_frames > (counters["frames"] - batch.numel()) \
+                // cfg.eval.every_frames:
+            summary, _ = evaluate_policy(eval_env, policy, cfg.eval.episodes, cfg.eval.seed)
+            history.append({"kind": "eval", "frames": counters["frames"], **summary})
+            log(logger, {f"eval/{k}": v for k, v in summary.items()}, counters["frames"])
+            tqdm.tqdm.write(f"[{counters['frames']} frames] eval success "
+                            f"{summary['success_rate']:.2f}, steps {summary['steps_to_success']:.1f}")
+        if counters["frames"] // cfg.checkpoint_every > (counters["frames"] - batch.numel()) \
+                // cfg.checkpoint_every or counters["frames"] >= c.total_frames:
+            save_checkpoint(checkpoints, updater, replay_buffer, counters, history)
+            write_history(run_dir, history)
+    bar.close()
+
+
+def save_checkpoint(checkpoints, updater, replay_buffer, counters, history):
+    traj = replay_buffer.storage[: len(replay_buffer)].get(("collector", "traj_ids"))
+    counters = {**counters, "traj_offset": int(traj.max()) + 1}
+    state = {"agent": updater.agent.state_dict(), "updater": updater.state_dict(),
+             "counters": counters, "history": history, "rng": rng_state()}
+    checkpoints.save(f"frames_{counters['frames']:09d}", state, replay_buffer)
+
+
+def write_history(run_dir: Path, history: list[dict]) -> None:
+    tmp = run_dir / "history.jsonl.tmp"
+    tmp.write_text("".join(json.dumps(json_safe(r)) + "\n" for r in history))
+    tmp.replace(run_dir / "history.jsonl")
+
+
+def log(logger, values: dict, step: int) -> None:
+    if logger is None:
+        return
+    for k, v in values.items():
+        if isinstance(v, (int, float, bool)) and np.isfinite(float(v)):
+            logger.log_scalar(k, float(v), step=step)
+
+
+def finish(cfg, run_dir, agent, policy, eval_env, history, logger) -> dict:
+    summary, records = evaluate_policy(eval_env, policy, cfg.eval.final_episodes,
+                                       cfg.eval.seed + 1)
+    result = {"frames": max([h["frames"] for h in history] or [0]), "habitual": summary}
+    (run_dir / "evaluation.json").write_text(json.dumps(
+        json_safe({**result, "episodes": records_to_json(records)}), indent=2))
+    evals = [(h["frames"], h["success_rate"]) for h in history if h["kind"] == "eval"]
+    train_eps = [(h["frames"], float(h["success"])) for h in history if h["kind"] == "train"]
+    plot_learning_curve([evals or train_eps], run_dir / "learning_curve.png",
+                        random_frames=cfg.collector.random_frames,
+                        ylabel="deterministic eval success rate" if evals else "train success",
+                        title=f"maze, seed {cfg.seed}")
+    layout = dataclasses.replace(MazeLayout.paper(), max_steps=cfg.max_steps)
+    plot_trajectories(layout, {"habitual": records}, run_dir / "trajectories.png")
+    print(json.dumps(result, indent=2))
+    if logger is not None:
+        log(logger, {f"final/{k}": v for k, v in summary.items()}, result["frames"])
+    eval_env.close()
+    return result
+
+
+if __name__ == "__main__":
+    try:
+        main(sys.argv[1:])
+    except ConfigError as err:
+        print(f"configuration error: {err}", file=sys.stderr)
+        sys.exit(2)

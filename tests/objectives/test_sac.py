@@ -1,0 +1,81 @@
+import pytest
+import torch
+from tensordict import TensorDict
+
+from torchrl_aif.modules import VariationalRNN
+from torchrl_aif.trainers import HabitualAgent
+
+B, T, H = 2, 5, 32
+
+
+def _agent():
+    torch.manual_seed(0)
+    wm = VariationalRNN.for_pixels(z_dim=4, hidden_size=H, embed_size=32)
+    return HabitualAgent(wm, action_dim=2, action_high=2.0, hidden=(32, 32))
+
+
+def _batch():
+    obs = torch.randint(0, 256, (B, T + 1, 12, 16, 16), dtype=torch.uint8)
+    return TensorDict({
+        "observation": obs[:, :-1], ("next", "observation"): obs[:, 1:],
+        "action": torch.rand(B, T, 2) * 4 - 2, "h": torch.zeros(B, T, H), "c": torch.zeros(B, T, H),
+        ("next", "reward"): torch.randn(B, T, 1), ("next", "terminated"): torch.zeros(B, T, 1, dtype=torch.bool),
+    }, [B, T])
+
+
+@pytest.mark.parametrize("loss_key", ["loss_qvalue", "loss_actor", "loss_value"])
+def test_each_rl_loss_sends_gradient_into_the_rnn_prior_and_posterior(loss_key):
+    agent = _agent()
+    losses = agent.loss(_batch())
+    losses[loss_key].backward()
+    wm = agent.world_model
+    for part in (wm.rnn, wm.prior, wm.posterior, wm.encoder):
+        grads = [p.grad for p in part.parameters()]
+        assert all(g is not None for g in grads), (loss_key, type(part).__name__)
+        assert sum(float(g.abs().sum()) for g in grads) > 0, (loss_key, type(part).__name__)
+    assert all(p.grad is None for p in agent.sac.target_value.parameters())
+
+
+def test_actor_loss_does_not_train_the_critics():
+    agent = _agent()
+    agent.loss(_batch())["loss_actor"].backward()
+    assert all(p.grad is None for p in agent.qvalue.parameters())
+    assert any(p.grad is not None for p in agent.actor.parameters())
+
+
+def test_bootstrap_target_carries_no_gradient():
+    agent = _agent()
+    sac = agent.sac
+    feature = torch.randn(4, H, requires_grad=True)
+    next_feature = torch.randn(4, H, requires_grad=True)
+    out = sac(feature, torch.zeros(4, 2), torch.ones(4), next_feature, torch.zeros(4, dtype=torch.bool))
+    out["loss_qvalue"].backward()
+    assert next_feature.grad is None and feature.grad is not None
+
+
+def test_terminal_target_is_the_reward_and_alpha_target_entropy_is_minus_action_dim():
+    agent = _agent()
+    sac = agent.sac
+    assert sac.target_entropy == -2.0 and sac.gamma == 0.8
+    with torch.no_grad():
+        for p in sac.target_value.parameters():
+            p.zero_()
+        for p in sac.qvalue.parameters():
+            p.zero_()
+    out = sac(torch.zeros(3, H), torch.zeros(3, 2), torch.full((3,), 100.0), torch.zeros(3, H),
+              torch.ones(3, dtype=torch.bool))
+    # Q = 0 for both critics, target = 100: 0.5 * (100^2 + 100^2)
+    assert float(out["loss_qvalue"]) == pytest.approx(10_000.0)
+
+
+def test_tanh_gaussian_actions_stay_in_bounds_and_log_prob_matches_change_of_variables():
+    from torchrl_aif.modules import TanhGaussianActorHead
+    actor = TanhGaussianActorHead(4, 1, action_high=2.0, hidden=(8,))
+    feature = torch.randn(5000, 4)
+    action, log_prob = actor.sample(feature)
+    assert action.abs().max() <= 2.0
+    mu, sigma = actor(feature)
+    base = torch.distributions.Normal(mu, sigma)
+    u = torch.atanh((action / 2.0).clamp(-0.999999, 0.999999))
+    expected = (base.log_prob(u) - torch.log(2.0 * (1 - torch.tanh(u) ** 2))).sum(-1)
+    torch.testing.assert_close(log_prob, expected, atol=1e-3, rtol=1e-3)

@@ -1,0 +1,100 @@
+"""The training recipe as a user runs it: a real subprocess on the smoke preset."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+import torch
+
+ROOT = Path(__file__).resolve().parents[2]
+RECIPE = ROOT / "recipes" / "maze_sac_vrnn.py"
+ENV = {**os.environ, "WANDB_MODE": "offline", "WANDB_SILENT": "true", "MPLBACKEND": "Agg"}
+
+
+def _run(*args, timeout=300):
+    return subprocess.run([sys.executable, str(RECIPE), *args], capture_output=True, text=True,
+                          timeout=timeout, env=ENV, cwd=ROOT)
+
+
+def _state(run_dir):
+    ckpt = run_dir / "checkpoints"
+    name = (ckpt / "latest").read_text().strip()
+    return torch.load(ckpt / name / "state.pt", weights_only=False), ckpt / name
+
+
+@pytest.mark.parametrize("arg, message", [
+    ("collector.totl_frames=5", "unknown config key 'collector.totl_frames'"),
+    ("seed=three", "seed: expected an integer, got 'three'"),
+    ("logger=tensorboard", "logger: 'tensorboard' is not one of"),
+    ("preset=huge", "unknown preset 'huge'"),
+    ("noequals", "not of the form key=value"),
+])
+def test_bad_config_keys_and_values_are_errors_naming_the_key(arg, message):
+    out = _run(arg, timeout=120)
+    assert out.returncode == 2
+    assert message in out.stderr
+
+
+def test_smoke_preset_runs_end_to_end_and_writes_its_outputs(tmp_path):
+    run_dir = tmp_path / "smoke"
+    out = _run("preset=smoke", "logger=csv", f"run_dir={run_dir}", "progress=false")
+    assert out.returncode == 0, out.stderr[-3000:]
+    for name in ("config.json", "evaluation.json", "learning_curve.png", "trajectories.png",
+                 "history.jsonl"):
+        assert (run_dir / name).exists(), name
+    config = json.loads((run_dir / "config.json").read_text())
+    assert config["preset"] == "smoke" and config["collector"]["total_frames"] == 300
+    evaluation = json.loads((run_dir / "evaluation.json").read_text())
+    assert evaluation["habitual"]["episodes"] == 4 and len(evaluation["episodes"]) == 4
+    assert 0.0 <= evaluation["habitual"]["success_rate"] <= 1.0
+    state, _ = _state(run_dir)
+    assert state["counters"]["frames"] == 300
+    assert state["updater"]["updates"] == (300 - 90) // 3
+    assert list((run_dir / "logs").rglob("*.csv")), "the csv logger wrote no scalars"
+
+
+def test_a_run_killed_with_sigkill_resumes_from_its_last_checkpoint(tmp_path):
+    run_dir = tmp_path / "killed"
+    args = ["preset=smoke", "logger=none", f"run_dir={run_dir}", "progress=false",
+            "collector.total_frames=900", "checkpoint_every=150", "eval.every_frames=450"]
+    proc = subprocess.Popen([sys.executable, str(RECIPE), *args], env=ENV, cwd=ROOT,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    pointer = run_dir / "checkpoints" / "latest"
+    deadline = time.time() + 240
+    while time.time() < deadline and proc.poll() is None:
+        if pointer.exists() and int(pointer.read_text().split("_")[1]) >= 300:
+            break
+        time.sleep(0.2)
+    assert proc.poll() is None, "the run ended before it could be killed"
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    before, _ = _state(run_dir)
+    killed_at = before["counters"]["frames"]
+    assert 300 <= killed_at < 900
+
+    out = _run(f"resume={run_dir}", "progress=false")
+    assert out.returncode == 0, out.stderr[-3000:]
+    assert "resumed from" in out.stdout and f"at {killed_at} frames" in out.stdout
+    after, path = _state(run_dir)
+    assert after["counters"]["frames"] == 900
+    assert after["counters"]["resumes"] == 1
+    # Nothing before the checkpoint lost, nothing after it mixed in: one update per 3 frames
+    # past the random phase, and the buffer holds exactly the frames counted.
+    assert after["updater"]["updates"] == (900 - 90) // 3
+    history = [json.loads(line) for line in (run_dir / "history.jsonl").read_text().splitlines()]
+    frames = [h["frames"] for h in history]
+    assert frames == sorted(frames)
+    kept = [(h["kind"], h["frames"]) for h in history[: len(before["history"])]]
+    assert kept == [(h["kind"], h["frames"]) for h in before["history"]]
+    from torchrl_aif.data import make_sequence_replay_buffer
+    rb = make_sequence_replay_buffer(2000)
+    rb.loads(path / "replay_buffer")
+    assert len(rb) == 900
+    traj = rb.storage[:900].get(("collector", "traj_ids"))
+    # trajectory ids restart above the pre-kill ones, so no slice joins two episodes
+    assert (traj[killed_at:].min() > traj[:killed_at].max())

@@ -1,0 +1,12 @@
+"""Evaluation metrics and the paper's figures."""
+
+from torchrl_aif.evaluation.metrics import (
+    EpisodeRecord,
+    episode_record,
+    evaluate_policy,
+    json_safe,
+    records_to_json,
+    summarize,
+)
+
+__all__ = ["EpisodeRecord", "episode_record", "evaluate_policy", "json_safe", "records_to_json", "summarize"]

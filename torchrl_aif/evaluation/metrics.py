@@ -1,0 +1,134 @@
+"""Evaluation of habitual and goal-directed behaviour (DESIGN.md "Evaluation").
+
+Per episode: success (the effective goal reached before the time limit), steps to success,
+collisions, and whether another goal area was entered before the effective one
+("wrong goal first"). The env must write ``position``, ``goal_index``, ``visited`` and
+``collision`` to its tensordicts (the maze env does).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import asdict, dataclass, field
+
+import numpy as np
+import torch
+from tensordict import TensorDictBase
+from torchrl.envs import EnvBase
+from torchrl.envs.utils import ExplorationType, set_exploration_type
+
+__all__ = ["EpisodeRecord", "episode_record", "evaluate_policy", "summarize"]
+
+
+@dataclass
+class EpisodeRecord:
+    goal_index: int
+    success: bool
+    steps: int
+    collisions: int
+    episode_return: float
+    first_goal: int | None  # index of the first goal area entered, None if none
+    positions: list = field(default_factory=list)  # [(x, y)] from the start to the last state
+    planning_seconds: float = 0.0
+
+    @property
+    def wrong_goal_first(self) -> bool:
+        return self.first_goal is not None and self.first_goal != self.goal_index
+
+
+def episode_record(rollout: TensorDictBase, wall_seconds: float = 0.0) -> EpisodeRecord:
+    """Summarise one episode's rollout (a ``[T]`` tensordict from ``env.rollout``)."""
+    nxt = rollout.get("next")
+    reward = nxt.get("reward").reshape(-1)
+    terminated = nxt.get("terminated").reshape(-1)
+    visited = torch.cat([rollout.get("visited")[:1], nxt.get("visited")], 0).bool()
+    first_goal = None
+    newly = visited.clone()
+    newly[1:] &= ~visited[:-1]
+    hits = newly.nonzero()
+    if len(hits):
+        step = hits[:, 0].min()
+        first_goal = int(hits[hits[:, 0] == step][0, 1])
+    success = bool(terminated.any())
+    positions = torch.cat([rollout.get("position")[:1], nxt.get("position")], 0)
+    return EpisodeRecord(
+        goal_index=int(rollout.get("goal_index").reshape(-1)[0]),
+        success=success,
+        steps=int(reward.shape[0]),
+        collisions=int(nxt.get("collision").reshape(-1).sum()),
+        episode_return=float(reward.sum()),
+        first_goal=first_goal,
+        positions=positions.tolist(),
+        planning_seconds=wall_seconds,
+    )
+
+
+def summarize(records: list[EpisodeRecord]) -> dict:
+    """Rates and means over episodes, with standard errors where they are means."""
+    if not records:
+        raise ValueError("no episodes to summarise")
+
+    def mean_sem(values):
+        if not values:
+            return math.nan, math.nan
+        arr = np.asarray(values, dtype=float)
+        sem = float(arr.std(ddof=1) / math.sqrt(len(arr))) if len(arr) > 1 else 0.0
+        return float(arr.mean()), sem
+
+    steps, steps_sem = mean_sem([r.steps for r in records if r.success])
+    coll, coll_sem = mean_sem([r.collisions for r in records])
+    total_steps = sum(r.steps for r in records)
+    return {
+        "episodes": len(records),
+        "success_rate": float(np.mean([r.success for r in records])),
+        "steps_to_success": steps, "steps_to_success_sem": steps_sem,
+        "collisions_per_episode": coll, "collisions_per_episode_sem": coll_sem,
+        "wrong_goal_first_rate": float(np.mean([r.wrong_goal_first for r in records])),
+        "mean_return": float(np.mean([r.episode_return for r in records])),
+        "seconds_per_step": sum(r.planning_seconds for r in records) / max(1, total_steps),
+    }
+
+
+def evaluate_policy(env: EnvBase, policy, num_episodes: int, seed: int = 0,
+                    max_steps: int | None = None, deterministic: bool = True
+                    ) -> tuple[dict, list[EpisodeRecord]]:
+    """Play ``num_episodes`` episodes with ``policy`` from a freshly seeded env.
+
+    The env is seeded once with ``seed``, so two policies evaluated with the same ``seed`` meet
+    the same sequence of effective goals and start positions. Returns ``(summary, records)``;
+    ``seconds_per_step`` is the policy's wall time per env step (planning included).
+    """
+    if num_episodes < 1:
+        raise ValueError("num_episodes must be >= 1")
+    env.set_seed(seed)
+    max_steps = max_steps if max_steps is not None else 10_000
+    records = []
+    mode = ExplorationType.DETERMINISTIC if deterministic else ExplorationType.RANDOM
+    with set_exploration_type(mode), torch.no_grad():
+        for _ in range(num_episodes):
+            start = time.perf_counter()
+            rollout = env.rollout(max_steps, policy, break_when_any_done=True)
+            elapsed = time.perf_counter() - start
+            records.append(episode_record(rollout, elapsed))
+    return summarize(records), records
+
+
+def json_safe(value):
+    """Replace NaN/inf by ``None`` recursively, so the output is strict JSON."""
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    if isinstance(value, dict):
+        return {k: json_safe(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [json_safe(v) for v in value]
+    return value
+
+
+def records_to_json(records: list[EpisodeRecord]) -> list[dict]:
+    out = []
+    for r in records:
+        d = asdict(r)
+        d["wrong_goal_first"] = r.wrong_goal_first
+        out.append(d)
+    return out

@@ -1,0 +1,116 @@
+"""The integrated agent of the learning phase: world model + SAC heads + the joint update.
+
+:class:`HabitualAgent` owns the networks (paper Fig. 2a, 2d) and builds the acting policy;
+:class:`JointUpdater` performs one world-model and one SAC gradient step on replayed slices
+(appendix A.2.2: 8 slices of length 16, Adam 3e-4) with burn-in of the carried state.
+"""
+
+from __future__ import annotations
+
+import torch
+from tensordict import TensorDictBase
+from torch import nn
+from torchrl.data import TensorDictReplayBuffer
+
+from torchrl_aif.data import BurnIn
+from torchrl_aif.modules import (
+    QValueHead,
+    TanhGaussianActorHead,
+    ValueHead,
+    VariationalRNN,
+    make_acting_policy,
+)
+from torchrl_aif.objectives import JointWorldModelSACLoss, SACv1Loss
+
+__all__ = ["HabitualAgent", "JointUpdater"]
+
+
+class HabitualAgent(nn.Module):
+    """World model and SAC heads on its RNN state.
+
+    Args:
+        world_model (VariationalRNN): the observation prediction model.
+        action_dim (int), action_high (float): the action box ``[-high, high]^action_dim``.
+        gamma (float): discount, 0.8 in the paper. hidden (tuple): SAC MLP widths.
+        ou_theta (float): inverse time-scale of the motor noise, 0.3 in the paper.
+        kl_weight (float): weight of the KL term of the free energy.
+    """
+
+    def __init__(self, world_model: VariationalRNN, action_dim: int, action_high: float,
+                 gamma: float = 0.8, hidden=(256, 256), ou_theta: float = 0.3,
+                 kl_weight: float = 1.0, tau: float = 0.005, init_alpha: float = 1.0):
+        super().__init__()
+        feat = world_model.hidden_size
+        self.world_model = world_model
+        self.actor = TanhGaussianActorHead(feat, action_dim, action_high, hidden)
+        self.qvalue = QValueHead(feat, action_dim, hidden)
+        self.value = ValueHead(feat, hidden)
+        self.sac = SACv1Loss(self.actor, self.qvalue, self.value, gamma=gamma, tau=tau,
+                             init_alpha=init_alpha)
+        self.loss = JointWorldModelSACLoss(world_model, self.sac, kl_weight=kl_weight)
+        self.ou_theta = ou_theta
+
+    def policy(self, planner=None):
+        """The acting policy (habitual, or goal-directed with a planner in slot 3)."""
+        return make_acting_policy(self.world_model, self.actor, planner, self.ou_theta)
+
+    def model_parameters(self):
+        """Every parameter the joint Adam step updates (all but the temperature)."""
+        return [p for n, p in self.named_parameters() if n != "sac.log_alpha"
+                and not n.startswith("sac.target_value")]
+
+
+class JointUpdater:
+    """One joint gradient step: sample, burn in, free energy + SAC, Adam, Polyak update.
+
+    Gradients of the SAC losses flow into the whole RNN model (paper Sect. 2.3); the total loss
+    is back-propagated once, clipped to ``max_grad_norm`` (``None`` disables clipping).
+    """
+
+    def __init__(self, agent: HabitualAgent, replay_buffer: TensorDictReplayBuffer,
+                 lr: float = 3e-4, alpha_lr: float = 3e-4, max_grad_norm: float | None = 100.0,
+                 device: str | torch.device = "cpu"):
+        self.agent = agent
+        self.replay_buffer = replay_buffer
+        self.burn_in = BurnIn(agent.world_model, replay_buffer)
+        self.optimizer = torch.optim.Adam(agent.model_parameters(), lr=lr)
+        self.alpha_optimizer = torch.optim.Adam([agent.sac.log_alpha], lr=alpha_lr)
+        self.max_grad_norm = max_grad_norm
+        self.device = torch.device(device)
+        self.updates = 0
+
+    def sample(self) -> TensorDictBase:
+        batch = self.replay_buffer.sample().to(self.device)
+        return self.burn_in(batch)
+
+    def step(self, batch: TensorDictBase | None = None) -> dict[str, float]:
+        batch = self.sample() if batch is None else batch
+        losses = self.agent.loss(batch)
+        total = JointWorldModelSACLoss.total(losses)
+        if not torch.isfinite(total):
+            raise FloatingPointError(f"non-finite training loss {float(total)}: "
+                                     f"{ {k: float(v) for k, v in losses.items()} }")
+        self.optimizer.zero_grad(set_to_none=True)
+        self.alpha_optimizer.zero_grad(set_to_none=True)
+        total.backward()
+        if self.max_grad_norm is not None:
+            gn = torch.nn.utils.clip_grad_norm_(self.agent.model_parameters(), self.max_grad_norm)
+            losses.set("grad_norm", gn.detach())
+        self.optimizer.step()
+        self.alpha_optimizer.step()
+        self.agent.sac.update_target()
+        self.updates += 1
+        return {k: float(v.detach()) for k, v in losses.items()}
+
+    def state_dict(self):
+        return {"optimizer": self.optimizer.state_dict(),
+                "alpha_optimizer": self.alpha_optimizer.state_dict(), "updates": self.updates,
+                "burn_in": {"stored_state_rows": self.burn_in.stored_state_rows,
+                            "burned_rows": self.burn_in.burned_rows}}
+
+    def load_state_dict(self, state):
+        self.optimizer.load_state_dict(state["optimizer"])
+        self.alpha_optimizer.load_state_dict(state["alpha_optimizer"])
+        self.updates = state["updates"]
+        self.burn_in.stored_state_rows = state["burn_in"]["stored_state_rows"]
+        self.burn_in.burned_rows = state["burn_in"]["burned_rows"]

@@ -1,0 +1,120 @@
+"""Typed configuration from nested dataclasses with ``key=value`` command-line overrides.
+
+The override syntax follows TorchRL's Hydra-based recipes (``optim.lr=1e-4 seed=3``) without the
+dependency: keys are dotted paths into the dataclass tree, values are parsed by the field's
+declared type, and an unknown key or an ill-typed value raises :class:`ConfigError` naming it.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import types
+import typing
+from typing import Any
+
+__all__ = ["ConfigError", "apply_overrides", "config_from_dict", "config_to_dict", "parse_value"]
+
+
+class ConfigError(ValueError):
+    """A configuration key or value that cannot be used."""
+
+
+def _field_types(cls) -> dict[str, Any]:
+    hints = typing.get_type_hints(cls)
+    return {f.name: hints[f.name] for f in dataclasses.fields(cls)}
+
+
+def parse_value(key: str, text: str, annotation) -> Any:
+    """Parse ``text`` as ``annotation`` (bool, int, float, str, tuples of those, Optional)."""
+    origin = typing.get_origin(annotation)
+    args = typing.get_args(annotation)
+    if origin in (typing.Union, types.UnionType):
+        if text.lower() in ("none", "null") and type(None) in args:
+            return None
+        inner = [a for a in args if a is not type(None)]
+        for a in inner:
+            try:
+                return parse_value(key, text, a)
+            except ConfigError:
+                continue
+        raise ConfigError(f"{key}: cannot parse {text!r} as {annotation}")
+    if typing.get_origin(annotation) is typing.Literal:
+        if text not in args:
+            raise ConfigError(f"{key}: {text!r} is not one of {list(args)}")
+        return text
+    if annotation is bool:
+        if text.lower() in ("true", "1", "yes"):
+            return True
+        if text.lower() in ("false", "0", "no"):
+            return False
+        raise ConfigError(f"{key}: expected a boolean (true/false), got {text!r}")
+    if annotation is int:
+        try:
+            return int(text)
+        except ValueError:
+            raise ConfigError(f"{key}: expected an integer, got {text!r}") from None
+    if annotation is float:
+        try:
+            return float(text)
+        except ValueError:
+            raise ConfigError(f"{key}: expected a number, got {text!r}") from None
+    if annotation is str:
+        return text
+    if origin is tuple:
+        parts = [p for p in text.strip("()[] ").split(",") if p.strip()]
+        item = args[0] if args else str
+        return tuple(parse_value(key, p.strip(), item) for p in parts)
+    raise ConfigError(f"{key}: unsupported type {annotation}")
+
+
+def apply_overrides(config, overrides: list[str]):
+    """Return a copy of ``config`` with ``["a.b=1", ...]`` applied (dataclasses are replaced)."""
+    for item in overrides:
+        if "=" not in item:
+            raise ConfigError(f"override {item!r} is not of the form key=value")
+        key, text = item.split("=", 1)
+        config = _set(config, key.strip().split("."), text.strip(), key.strip())
+    return config
+
+
+def _set(node, path: list[str], text: str, full_key: str):
+    if not dataclasses.is_dataclass(node):
+        raise ConfigError(f"unknown config key {full_key!r}")
+    types_ = _field_types(type(node))
+    name = path[0]
+    if name not in types_:
+        known = ", ".join(sorted(types_))
+        raise ConfigError(f"unknown config key {full_key!r} (known at this level: {known})")
+    if len(path) == 1:
+        if dataclasses.is_dataclass(getattr(node, name)):
+            raise ConfigError(f"config key {full_key!r} is a section; set one of its fields")
+        return dataclasses.replace(node, **{name: parse_value(full_key, text, types_[name])})
+    return dataclasses.replace(node, **{name: _set(getattr(node, name), path[1:], text,
+                                                   full_key)})
+
+
+def config_to_dict(config) -> dict:
+    return dataclasses.asdict(config)
+
+
+def config_from_dict(cls, data: dict):
+    """Rebuild a config dataclass from :func:`config_to_dict` output (unknown keys raise)."""
+    types_ = _field_types(cls)
+    unknown = set(data) - set(types_)
+    if unknown:
+        raise ConfigError(f"unknown config keys {sorted(unknown)} for {cls.__name__}")
+    kwargs = {}
+    for name, value in data.items():
+        ann = types_[name]
+        if dataclasses.is_dataclass(ann):
+            kwargs[name] = config_from_dict(ann, value)
+        elif typing.get_origin(ann) is tuple and isinstance(value, list):
+            kwargs[name] = tuple(value)
+        else:
+            kwargs[name] = value
+    return cls(**kwargs)
+
+
+def dumps(config) -> str:
+    return json.dumps(config_to_dict(config), indent=2, sort_keys=False)
