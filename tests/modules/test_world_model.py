@@ -11,14 +11,14 @@ from torchrl_aif.modules import (
 
 
 def _pixels(*batch):
-    return torch.randint(0, 256, (*batch, 12, 16, 16), dtype=torch.uint8)
+    return torch.randint(0, 256, (*batch, 16, 16, 16), dtype=torch.uint8)
 
 
 @pytest.mark.parametrize("batch", [(3,), (2, 5)])
 def test_encoder_and_decoder_shapes_on_b_and_bt_batches(batch):
     enc, dec = ConvEncoder(embed_size=64), BernoulliDecoder(32)
     assert enc(_pixels(*batch)).shape == (*batch, 64)
-    assert dec(torch.zeros(*batch, 32)).shape == (*batch, 12, 16, 16)
+    assert dec(torch.zeros(*batch, 32)).shape == (*batch, 16, 16, 16)
 
 
 def test_filter_and_imagine_shapes():
@@ -28,7 +28,7 @@ def test_filter_and_imagine_shapes():
     assert out.prior_loc.abs().max() <= 1 and out.posterior_loc.abs().max() <= 1
     assert out.posterior_scale.min() >= 1e-2
     h_seq, params = wm.imagine(out.h[:, -1], out.c[:, -1], horizon=8)
-    assert h_seq.shape == (2, 8, 32) and params.shape == (2, 8, 12, 16, 16)
+    assert h_seq.shape == (2, 8, 32) and params.shape == (2, 8, 16, 16, 16)
     h_seq, _ = wm.imagine(out.h[:, -1], out.c[:, -1], z=torch.zeros(2, 3, 4))
     assert h_seq.shape == (2, 3, 32)
 
@@ -58,10 +58,10 @@ def test_gaussian_decoder_log_prob_of_standard_normal():
 
 def test_wrong_observation_shape_or_dtype_raises_clear_error():
     wm = VariationalRNN.for_pixels(z_dim=4, hidden_size=32, embed_size=32)
-    with pytest.raises(ValueError, match=r"trailing shape \(12, 16, 16\)"):
+    with pytest.raises(ValueError, match=r"trailing shape \(16, 16, 16\)"):
         wm.filter(torch.zeros(2, 3, 3, 16, 16, dtype=torch.uint8))
     with pytest.raises(ValueError, match="uint8 or floating point"):
-        wm.filter(torch.zeros(2, 3, 12, 16, 16, dtype=torch.int32))
+        wm.filter(torch.zeros(2, 3, 16, 16, 16, dtype=torch.int32))
 
 
 def test_vector_model_shapes():

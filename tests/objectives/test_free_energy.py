@@ -14,7 +14,7 @@ def _td(obs, hidden):
 def test_loss_returns_its_parts_and_gradients_reach_every_parameter():
     torch.manual_seed(0)
     wm = VariationalRNN.for_pixels(z_dim=4, hidden_size=32, embed_size=32)
-    obs = torch.randint(0, 256, (2, 4, 12, 16, 16), dtype=torch.uint8)
+    obs = torch.randint(0, 256, (2, 4, 16, 16, 16), dtype=torch.uint8)
     out = FreeEnergyLoss(wm)(_td(obs, 32))
     assert {"loss_kl", "loss_nll", "kl", "nll_per_element", "free_energy"} <= set(out.keys())
     (out["loss_kl"] + out["loss_nll"]).backward()

@@ -15,7 +15,7 @@ def _agent():
 
 
 def _batch():
-    obs = torch.randint(0, 256, (B, T + 1, 12, 16, 16), dtype=torch.uint8)
+    obs = torch.randint(0, 256, (B, T + 1, 16, 16, 16), dtype=torch.uint8)
     return TensorDict({
         "observation": obs[:, :-1], ("next", "observation"): obs[:, 1:],
         "action": torch.rand(B, T, 2) * 4 - 2, "h": torch.zeros(B, T, H), "c": torch.zeros(B, T, H),

@@ -177,7 +177,7 @@ def make_acting_policy(world_model: VariationalRNN, actor: TanhGaussianActorHead
         >>> from tensordict import TensorDict
         >>> wm = VariationalRNN.for_pixels()
         >>> policy = make_acting_policy(wm, TanhGaussianActorHead(256, 2, action_high=2.0))
-        >>> td = TensorDict({"observation": torch.zeros(12, 16, 16, dtype=torch.uint8),
+        >>> td = TensorDict({"observation": torch.zeros(16, 16, 16, dtype=torch.uint8),
         ...     "h": torch.zeros(256), "c": torch.zeros(256), "motor_noise": torch.zeros(2),
         ...     "is_init": torch.ones(1, dtype=torch.bool)}, [])
         >>> policy(td)["action"].shape

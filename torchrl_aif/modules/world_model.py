@@ -140,7 +140,7 @@ def _flatten_apply(fn, x: torch.Tensor, event_dims: int) -> torch.Tensor:
 class ConvEncoder(nn.Module):
     """Embeds ``C x 16 x 16`` frames (uint8 or [0, 1] floats) with two stride-2 convolutions."""
 
-    def __init__(self, obs_shape=(12, 16, 16), channels=(32, 64), embed_size: int = 256):
+    def __init__(self, obs_shape=(16, 16, 16), channels=(32, 64), embed_size: int = 256):
         super().__init__()
         c, hgt, wid = obs_shape
         self.obs_shape = tuple(obs_shape)
@@ -181,7 +181,7 @@ class BernoulliDecoder(nn.Module):
     elements (Bernoulli cross-entropy, as the paper), ``mean(params)`` the predicted frame.
     """
 
-    def __init__(self, hidden_size: int, obs_shape=(12, 16, 16), channels=(64, 32)):
+    def __init__(self, hidden_size: int, obs_shape=(16, 16, 16), channels=(64, 32)):
         super().__init__()
         c, hgt, wid = obs_shape
         self.obs_shape = tuple(obs_shape)
@@ -273,7 +273,7 @@ class VariationalRNN(nn.Module):
 
     Examples:
         >>> model = VariationalRNN.for_pixels()
-        >>> x = torch.randint(0, 256, (4, 10, 12, 16, 16), dtype=torch.uint8)
+        >>> x = torch.randint(0, 256, (4, 10, 16, 16, 16), dtype=torch.uint8)
         >>> out = model.filter(x)
         >>> out.h.shape, out.kl.shape
         (torch.Size([4, 10, 256]), torch.Size([4, 10]))
@@ -291,7 +291,7 @@ class VariationalRNN(nn.Module):
         self.hidden_size = hidden_size
 
     @classmethod
-    def for_pixels(cls, obs_shape=(12, 16, 16), z_dim=16, hidden_size=256, embed_size=256,
+    def for_pixels(cls, obs_shape=(16, 16, 16), z_dim=16, hidden_size=256, embed_size=256,
                    **kwargs) -> VariationalRNN:
         """The maze model: conv encoder, Bernoulli deconv decoder (the paper's likelihood)."""
         return cls(ConvEncoder(obs_shape, embed_size=embed_size),

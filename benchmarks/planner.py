@@ -1,0 +1,319 @@
+"""Time one active-inference planning call (one env step) at the paper's settings.
+
+Variants, all in this process with the same seeds and the same initial plans:
+
+- ``naive``: the algorithm as it reads (kept here as the baseline): a Python loop over
+  iterations and over the ``N + 1`` time steps, one prior, KL, LSTM, decoder and likelihood
+  call per step, ``loss.backward()`` and ``torch.optim.RMSprop`` on the three plan tensors
+  (the model's parameters frozen with ``requires_grad_(False)`` for the call);
+- ``planner``: :class:`torchrl_aif.planners.ActiveInferencePlanner`, eager;
+- ``planner+compile``: the same with ``compile=True`` (skipped, with the reason, where
+  ``torch.compile`` fails).
+
+Before any timing, ``naive`` and ``planner`` plan from the same state and the check that they
+choose the same ``z_t`` (within ``--tolerance``) must pass. Then, for 1, 8 and 32 envs planned
+at once (``--envs``), each variant's planning call is timed (best of ``--repeats``), and the
+FLOPs of one iteration (forward and backward, ``torch.utils.flop_counter``) give the achieved
+GFLOP/s beside this machine's measured float32 matmul peak.
+
+    python benchmarks/planner.py                      # the paper's 1000 iterations (slow)
+    python benchmarks/planner.py --iterations 20      # quick; the ratios keep their meaning
+    python benchmarks/planner.py --checkpoint run/checkpoint.pt --json planner.json
+    python benchmarks/planner.py --iterations 10 --envs 1 --profile
+
+A checkpoint holds ``{"agent": state_dict}`` with the world model's keys prefixed
+``world_model.``; its sizes are read from the weights. Without one, the maze default
+``VariationalRNN.for_pixels(z_dim=16, hidden_size=256, embed_size=256)`` with random weights
+is timed (the cost does not depend on the weights).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import platform
+import time
+
+import torch
+from tensordict import TensorDict
+from torch.utils.flop_counter import FlopCounterMode
+
+from torchrl_aif.modules import VariationalRNN, gaussian_kl
+from torchrl_aif.planners import ActiveInferencePlanner
+
+
+# --- the baseline ------------------------------------------------------------------------------
+def naive_plan(world_model, h, c, observation, goal, a_mu, a_sigma, a_c, iterations, lr=0.005,
+               decay=0.9, keep_fraction=0.5):
+    """Eq. (6) minimised step by step as the paper describes it; returns the chosen ``z_t``.
+
+    ``h, c [E, H]``; ``observation, goal`` float ``[E, *obs]``; initial ``a_mu, a_sigma``
+    ``[E, K, N + 1, z_dim]`` and ``a_c [E, K, N]``.
+    """
+    a_mu = a_mu.clone().requires_grad_(True)
+    a_sigma = a_sigma.clone().requires_grad_(True)
+    a_c = a_c.clone().requires_grad_(True)
+    optimizer = torch.optim.RMSprop([a_mu, a_sigma, a_c], lr=lr, alpha=decay)
+    horizon = a_c.shape[-1]
+    obs, goal = observation.unsqueeze(1), goal.unsqueeze(1)
+
+    def free_energy():
+        z, sigma, weights = torch.tanh(a_mu), torch.nn.functional.softplus(a_sigma), \
+            torch.softmax(a_c, -1)
+        h_t = h.unsqueeze(1).expand(*a_c.shape[:2], h.shape[-1])
+        c_t = c.unsqueeze(1).expand_as(h_t)
+        loc, scale = world_model.prior(h_t)  # tau = -1: re-explain x_t
+        fe = gaussian_kl(z[:, :, 0], sigma[:, :, 0], loc, scale)
+        h_t, c_t = world_model.rnn(z[:, :, 0], h_t, c_t)
+        fe = fe - world_model.decoder.log_prob(world_model.decoder(h_t), obs)
+        belief = h_t
+        for tau in range(horizon):
+            loc, scale = world_model.prior(h_t)
+            fe = fe + gaussian_kl(z[:, :, tau + 1], sigma[:, :, tau + 1], loc, scale)
+            h_t, c_t = world_model.rnn(z[:, :, tau + 1], h_t, c_t)
+            log_lik = world_model.decoder.log_prob(world_model.decoder(h_t), goal)
+            fe = fe - weights[..., tau] * log_lik
+        return fe, weights, belief
+
+    frozen = [p for p in world_model.parameters() if p.requires_grad]
+    for p in frozen:
+        p.requires_grad_(False)
+    try:
+        with torch.enable_grad():
+            for _ in range(iterations):
+                optimizer.zero_grad()
+                fe, _, _ = free_energy()
+                fe.sum().backward()
+                optimizer.step()
+        with torch.no_grad():
+            fe, weights, _ = free_energy()
+            z = torch.tanh(a_mu)
+            chosen = []
+            for e in range(fe.shape[0]):  # lower half of F, then the smallest expected steps
+                kept = fe[e].argsort()[: max(1, math.ceil(keep_fraction * fe.shape[1]))]
+                steps = (weights[e, kept] * torch.arange(1, horizon + 1)).sum(-1)
+                chosen.append(z[e, kept[steps.argmin()], 1])
+    finally:
+        for p in frozen:
+            p.requires_grad_(True)
+    return torch.stack(chosen)
+
+
+# --- setup ------------------------------------------------------------------------------------
+def load_world_model(checkpoint: str | None) -> VariationalRNN:
+    if checkpoint is None:
+        return VariationalRNN.for_pixels(z_dim=16, hidden_size=256, embed_size=256)
+    state = torch.load(checkpoint, map_location="cpu", weights_only=False)["agent"]
+    state = {k[len("world_model."):]: v for k, v in state.items()
+             if k.startswith("world_model.")}
+    channels = state["encoder.convs.0.weight"].shape[1]
+    z_dim = state["rnn.cell.weight_ih"].shape[1]
+    hidden = state["rnn.cell.weight_hh"].shape[1]
+    embed = state["encoder.fc.weight"].shape[0]
+    model = VariationalRNN.for_pixels((channels, 16, 16), z_dim=z_dim, hidden_size=hidden,
+                                      embed_size=embed)
+    model.load_state_dict(state)
+    return model
+
+
+def make_inputs(world_model, n_env, seed):
+    g = torch.Generator().manual_seed(seed)
+    obs_shape = world_model.obs_shape
+    return TensorDict({
+        "observation": torch.randint(0, 256, (n_env, *obs_shape), generator=g,
+                                     dtype=torch.uint8),
+        "goal_observation": torch.randint(0, 256, (n_env, *obs_shape), generator=g,
+                                          dtype=torch.uint8),
+        "h": torch.randn(n_env, world_model.hidden_size, generator=g) * 0.1,
+        "c": torch.randn(n_env, world_model.hidden_size, generator=g) * 0.1,
+        "is_init": torch.zeros(n_env, 1, dtype=torch.bool),
+    }, [n_env])
+
+
+def run_naive(world_model, planner, td, seed, iterations):
+    """The baseline from the planner's own initial draws (same seed, same order)."""
+    torch.manual_seed(seed)
+    theta = planner._random_plan((td.batch_size[0], planner.num_candidates), "cpu",
+                                 torch.float32)
+    a_mu, a_sigma, a_c = planner.objective.split(theta)
+    obs = td["observation"].float() / 255
+    goal = td["goal_observation"].float() / 255
+    return naive_plan(world_model, td["h"], td["c"], obs, goal, a_mu, a_sigma, a_c,
+                      iterations, planner.lr, planner.decay, planner.keep_fraction)
+
+
+def run_planner(planner, td, seed):
+    torch.manual_seed(seed)
+    with torch.no_grad():  # as in a collector
+        return planner(td.clone())["z"]
+
+
+def best_time(fn, repeats):
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t0)
+    return min(times)
+
+
+def matmul_peak(n=2048, repeats=10):
+    a, b = torch.randn(n, n), torch.randn(n, n)
+    a @ b
+    return 2 * n**3 / best_time(lambda: a @ b, repeats) / 1e9
+
+
+def iteration_flops(planner, td):
+    """FLOPs of one iteration: the free energy of all candidates and its gradient."""
+    n_env = td.batch_size[0]
+    theta = planner._random_plan((n_env, planner.num_candidates), "cpu", torch.float32)
+    theta.requires_grad_(True)
+    obs = td["observation"].float() / 255
+    goal = td["goal_observation"].float() / 255
+    from torchrl_aif.planners import plan_targets
+
+    targets = plan_targets(obs, goal, planner.horizon)
+    objective = planner._objective_fn()
+    with FlopCounterMode(display=False) as counter, torch.enable_grad():
+        fe = objective(theta, td["h"], td["c"], targets)
+        fe.sum().backward()  # reaches the plan only: the objective's weights are detached
+    return counter.get_total_flops()
+
+
+def hardware() -> dict:
+    model = platform.processor() or ""
+    try:
+        with open("/proc/cpuinfo") as f:
+            model = next((line.split(":", 1)[1].strip() for line in f
+                          if line.startswith("model name")), model)
+    except OSError:
+        pass
+    return {"cpu_count": os.cpu_count(), "processor": model, "torch": torch.__version__,
+            "torch_threads": torch.get_num_threads()}
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--iterations", type=int, default=1000)
+    parser.add_argument("--envs", type=int, nargs="+", default=[1, 8, 32])
+    parser.add_argument("--candidates", type=int, default=16)
+    parser.add_argument("--horizon", type=int, default=8)
+    parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--tolerance", type=float, default=1e-4)
+    parser.add_argument("--checkpoint", default=None)
+    parser.add_argument("--no-compile", action="store_true")
+    parser.add_argument("--skip-naive-above", type=int, default=64,
+                        help="time the naive baseline only for at most this many envs")
+    parser.add_argument("--threads", type=int, default=None)
+    parser.add_argument("--profile", action="store_true",
+                        help="print a torch.profiler table of the eager planner (first --envs)")
+    parser.add_argument("--json", default=None)
+    args = parser.parse_args(argv)
+    if args.threads:
+        torch.set_num_threads(args.threads)
+
+    torch.manual_seed(args.seed)
+    world_model = load_world_model(args.checkpoint)
+    hw = hardware()
+    peak = matmul_peak()
+    print(f"hardware: {hw['cpu_count']} CPUs, {hw['processor']}, torch {hw['torch']}, "
+          f"{hw['torch_threads']} threads; float32 matmul peak {peak:.0f} GFLOP/s")
+    print(f"model: obs {world_model.obs_shape}, z {world_model.z_dim}, hidden "
+          f"{world_model.hidden_size}; {args.candidates} candidates, horizon {args.horizon}, "
+          f"{args.iterations} iterations per env step")
+
+    def make_planner(compile_):
+        return ActiveInferencePlanner(world_model, horizon=args.horizon,
+                                      num_candidates=args.candidates,
+                                      iterations=args.iterations, compile=compile_,
+                                      write_predictions=False)
+
+    planner = make_planner(False)
+    # correctness first: same state, same initial plans, same chosen z_t
+    td = make_inputs(world_model, 2, args.seed)
+    z_naive = run_naive(world_model, planner, td, args.seed, args.iterations)
+    z_planner = run_planner(planner, td, args.seed)
+    err = (z_naive - z_planner).abs().max().item()
+    print(f"check: max |z_naive - z_planner| = {err:.2e} (tolerance {args.tolerance:g})")
+    if not err <= args.tolerance:
+        raise SystemExit("the planner and the naive reference chose different plans")
+    grads = [n for n, p in world_model.named_parameters() if p.grad is not None]
+    if grads:
+        raise SystemExit(f"planning left .grad on {grads[:3]}")
+
+    variants = {"naive": None, "planner": planner}
+    if not args.no_compile:
+        compiled = make_planner(True)
+        t0 = time.perf_counter()
+        import warnings
+
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            run_planner(compiled, make_inputs(world_model, args.envs[0], args.seed), args.seed)
+        if compiled.compile:
+            print(f"planner+compile: first call (compilation) {time.perf_counter() - t0:.1f} s")
+            variants["planner+compile"] = compiled
+        else:
+            print(f"planner+compile skipped: {caught[-1].message if caught else 'failed'}")
+
+    rows = []
+    for n_env in args.envs:
+        td = make_inputs(world_model, n_env, args.seed)
+        base = None
+        for name, variant in variants.items():
+            if name == "naive":
+                if n_env > args.skip_naive_above:
+                    continue
+                fn = lambda: run_naive(world_model, planner, td, args.seed,  # noqa: E731
+                                       args.iterations)
+            else:
+                run_planner(variant, td, args.seed)  # warm (and, compiled, specialise)
+                fn = lambda v=variant: run_planner(v, td, args.seed)  # noqa: E731
+            seconds = best_time(fn, args.repeats)
+            base = seconds if name == "naive" else base
+            flops = iteration_flops(planner, td) if name != "naive" else None
+            ms_iter = 1e3 * seconds / args.iterations
+            rows.append({
+                "variant": name, "envs": n_env, "ms_per_iteration": ms_iter,
+                "s_per_env_step": seconds, "speedup_vs_naive": None if base is None
+                else base / seconds, "env_steps_per_s": n_env / seconds,
+                "gflop_per_iteration": None if flops is None else flops / 1e9,
+                "gflops": None if flops is None else flops / 1e6 / ms_iter,
+            })
+
+    header = (f"{'variant':<16}{'envs':>5}{'ms/iter':>10}{'s/step':>9}{'speedup':>9}"
+              f"{'steps/s':>9}{'GFLOP/it':>10}{'GFLOP/s':>9}")
+    print(header)
+    print("-" * len(header))
+    for r in rows:
+        def fmt(v, spec):
+            return format(v, spec) if v is not None else "-".rjust(int(spec.split(".")[0]))
+
+        print(f"{r['variant']:<16}{r['envs']:>5}{r['ms_per_iteration']:>10.2f}"
+              f"{r['s_per_env_step']:>9.3f}{fmt(r['speedup_vs_naive'], '9.2f')}"
+              f"{r['env_steps_per_s']:>9.3f}{fmt(r['gflop_per_iteration'], '10.3f')}"
+              f"{fmt(r['gflops'], '9.1f')}")
+    print(f"(s/step and steps/s at {args.iterations} iterations per env step; the paper's "
+          f"1000 take {1000 / args.iterations:g}x as long)")
+
+    if args.profile:
+        from torch.profiler import ProfilerActivity, profile
+
+        td = make_inputs(world_model, args.envs[0], args.seed)
+        run_planner(planner, td, args.seed)
+        with profile(activities=[ProfilerActivity.CPU]) as prof:
+            run_planner(planner, td, args.seed)
+        print(prof.key_averages().table(sort_by="self_cpu_time_total", row_limit=25))
+
+    if args.json:
+        with open(args.json, "w") as f:
+            json.dump({"hardware": hw, "matmul_peak_gflops": peak, "check_max_abs_error": err,
+                       "iterations": args.iterations, "candidates": args.candidates,
+                       "horizon": args.horizon, "rows": rows}, f, indent=2)
+
+
+if __name__ == "__main__":
+    main()

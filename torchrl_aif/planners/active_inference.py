@@ -1,0 +1,430 @@
+"""Goal-directed planning by active inference: error regression on the latents (Sect. 2.4).
+
+:class:`LatentPlannerBase` holds what every latent planner shares: reading the carried state,
+the observation and the goal from the tensordict, choosing among candidate plans with
+:func:`~torchrl_aif.planners.objective.select_plan`, and writing ``z_t``, the refreshed belief
+``h_{t-1}`` and diagnostics back. :class:`ActiveInferencePlanner` finds its candidates the
+paper's way: gradient descent (RMSProp) on ``A^mu``, ``A^sigma``, ``A^c`` (appendix A.2.3).
+"""
+
+from __future__ import annotations
+
+import math
+import warnings
+from collections.abc import Sequence
+
+import torch
+import torch.nn.functional as F
+from tensordict import TensorDictBase
+from tensordict.nn import TensorDictModuleBase
+from tensordict.utils import NestedKey
+from torch import nn
+
+from torchrl_aif.modules.world_model import VariationalRNN, observation_to_float
+from torchrl_aif.planners.objective import (
+    PlanFreeEnergy,
+    expected_steps,
+    plan_free_energy,
+    plan_targets,
+    select_plan,
+)
+
+__all__ = ["ActiveInferencePlanner", "LatentPlannerBase"]
+
+
+class LatentPlannerBase(TensorDictModuleBase):
+    """Tensordict plumbing shared by the latent planners; subclasses implement
+    :meth:`_candidates`.
+
+    One call at env step ``t`` (DESIGN.md, "Time convention") reads the carried state
+    ``h_{t-2}`` (zeroed where ``is_init``), the observation ``x_t`` and the goal observation,
+    and writes ``z_t`` and the belief ``h_{t-1}`` of the chosen plan. Works on a tensordict of
+    any batch shape (``[]`` for one env, ``[E]`` for a batch of envs, each with its own goal).
+    See :class:`ActiveInferencePlanner` for the arguments.
+    """
+
+    def __init__(
+        self,
+        world_model: VariationalRNN,
+        horizon: int = 8,
+        keep_fraction: float = 0.5,
+        goal: torch.Tensor | None = None,
+        observation_key: NestedKey = "observation",
+        goal_key: NestedKey | None = "goal_observation",
+        state_keys: Sequence[NestedKey] = ("h", "c"),
+        belief_keys: Sequence[NestedKey] = ("belief_h", "belief_c"),
+        z_key: NestedKey = "z",
+        is_init_key: NestedKey = "is_init",
+        free_energy_key: NestedKey = "plan_free_energy",
+        goal_nll_key: NestedKey = "plan_goal_nll",
+        goal_weights_key: NestedKey = "plan_goal_weights",
+        expected_steps_key: NestedKey = "plan_expected_steps",
+        predictions_key: NestedKey = "plan_predictions",
+        iterations_key: NestedKey = "plan_iterations",
+        write_predictions: bool = True,
+    ):
+        super().__init__()
+        if int(horizon) != horizon or horizon < 1:
+            raise ValueError(f"horizon must be an integer >= 1, got {horizon}")
+        if not 0.0 < keep_fraction <= 1.0:
+            raise ValueError(f"keep_fraction must lie in (0, 1], got {keep_fraction}")
+        if goal is None and goal_key is None:
+            raise ValueError("give either a goal_key to read the goal from or a fixed goal")
+        self.world_model = world_model
+        self.horizon = int(horizon)
+        self.keep_fraction = float(keep_fraction)
+        self.obs_shape = tuple(world_model.obs_shape)
+        if goal is not None:
+            goal = torch.as_tensor(goal)
+            self._check_goal(goal, None, ())
+        self.register_buffer("goal", goal)
+        self.observation_key, self.goal_key = observation_key, goal_key
+        self.state_keys, self.belief_keys = tuple(state_keys), tuple(belief_keys)
+        self.z_key, self.is_init_key = z_key, is_init_key
+        self.free_energy_key, self.goal_nll_key = free_energy_key, goal_nll_key
+        self.goal_weights_key, self.expected_steps_key = goal_weights_key, expected_steps_key
+        self.predictions_key, self.iterations_key = predictions_key, iterations_key
+        self.write_predictions = bool(write_predictions)
+        self.in_keys = [observation_key, *self.state_keys, is_init_key]
+        if goal is None:
+            self.in_keys.append(goal_key)
+        self.out_keys = [z_key, *self.belief_keys, free_energy_key, goal_nll_key,
+                         goal_weights_key, expected_steps_key, iterations_key]
+        if self.write_predictions:
+            self.out_keys.append(predictions_key)
+
+    # --- inputs ---------------------------------------------------------------------------
+    def _check_goal(self, goal, observation, batch_shape):
+        if not isinstance(goal, torch.Tensor):
+            raise ValueError(f"the goal must be a tensor of shape {self.obs_shape}, got "
+                             f"{type(goal).__name__}")
+        allowed = (self.obs_shape, (*batch_shape, *self.obs_shape))
+        if tuple(goal.shape) not in allowed:
+            shapes = " or ".join(str(s) for s in dict.fromkeys(allowed))
+            raise ValueError(f"the goal observation must have shape {shapes}, got "
+                             f"{tuple(goal.shape)}")
+        obs_dtype = None if observation is None else observation.dtype
+        if not (torch.is_floating_point(goal) or goal.dtype == torch.uint8
+                and obs_dtype in (None, torch.uint8)):
+            expected = ("uint8 (like the observation) or a floating dtype"
+                        if obs_dtype in (None, torch.uint8) else
+                        f"a floating dtype (the observation is {obs_dtype})")
+            raise ValueError(f"the goal observation must have dtype {expected}, got "
+                             f"{goal.dtype}")
+
+    def _read_goal(self, tensordict, observation):
+        batch_shape = tuple(tensordict.batch_size)
+        if self.goal is not None:
+            goal = self.goal
+        else:
+            goal = tensordict.get(self.goal_key, None)
+            if goal is None:
+                raise KeyError(
+                    f"{type(self).__name__} reads the goal observation from key "
+                    f"{self.goal_key!r}, which the tensordict lacks (make the env write it, "
+                    f"e.g. make_maze_env(goal_observation=True), or pass a fixed goal=)")
+        self._check_goal(goal, observation, batch_shape)
+        goal = observation_to_float(goal)
+        return goal.expand(*batch_shape, *self.obs_shape)
+
+    # --- the planning call ----------------------------------------------------------------
+    def _candidates(self, h, c, targets, is_init):
+        """Return ``(z [E, K, N+1, z_dim], scale or None, goal_logits [E, K, N], iterations)``."""
+        raise NotImplementedError
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        batch_shape = tuple(tensordict.batch_size)
+        n_env = math.prod(batch_shape)
+        observation = tensordict.get(self.observation_key)
+        if tuple(observation.shape) != (*batch_shape, *self.obs_shape):
+            raise ValueError(f"the observation must have shape {(*batch_shape, *self.obs_shape)}"
+                             f", got {tuple(observation.shape)}")
+        goal = self._read_goal(tensordict, observation)
+        h = tensordict.get(self.state_keys[0]).reshape(n_env, -1)
+        c = tensordict.get(self.state_keys[1]).reshape(n_env, -1)
+        is_init = tensordict.get(self.is_init_key, None)
+        is_init = (torch.zeros(n_env, dtype=torch.bool, device=h.device) if is_init is None
+                   else is_init.reshape(n_env, -1).any(-1))
+        keep = (~is_init).unsqueeze(-1).to(h.dtype)  # the carried state restarts each episode
+        h, c = (h * keep).detach(), (c * keep).detach()
+        targets = plan_targets(observation_to_float(observation).reshape(n_env, *self.obs_shape),
+                               goal.reshape(n_env, *self.obs_shape), self.horizon)
+        z, scale, goal_logits, iterations = self._candidates(h, c, targets, is_init)
+        with torch.no_grad():
+            fe = plan_free_energy(self.world_model, h, c, targets, z, scale, goal_logits,
+                                  return_details=True)
+            index = select_plan(fe.total, fe.goal_weights, self.keep_fraction)
+            self._write(tensordict, batch_shape, z, fe, index, iterations)
+        return tensordict
+
+    def _write(self, tensordict, batch_shape, z, fe: PlanFreeEnergy, index, iterations):
+        def pick(x):  # the chosen candidate of each env, reshaped to the tensordict's batch
+            idx = index.view(-1, 1, *([1] * (x.ndim - 2))).expand(-1, 1, *x.shape[2:])
+            return x.gather(1, idx).squeeze(1).reshape(batch_shape + tuple(x.shape[2:]))
+
+        tensordict.set(self.z_key, pick(z[:, :, 1]))  # z_t = tanh(A^mu_0)
+        tensordict.set(self.belief_keys[0], pick(fe.belief[0]))
+        tensordict.set(self.belief_keys[1], pick(fe.belief[1]))
+        tensordict.set(self.free_energy_key, pick(fe.total))
+        tensordict.set(self.goal_nll_key, pick(fe.goal_nll))
+        weights = pick(fe.goal_weights)
+        tensordict.set(self.goal_weights_key, weights)
+        tensordict.set(self.expected_steps_key, expected_steps(weights))
+        tensordict.set(self.iterations_key,
+                       torch.full(batch_shape, int(iterations), dtype=torch.int64,
+                                  device=z.device))
+        if self.write_predictions:
+            tensordict.set(self.predictions_key,
+                           self.world_model.decoder.mean(pick(fe.decoder_params)))
+
+
+class _PlanObjective(nn.Module):
+    """``theta -> F`` for flat plan tensors; a module so that the frozen weights can be passed
+    in detached with ``torch.func.functional_call`` (no weight gradients are built)."""
+
+    def __init__(self, world_model, horizon, z_dim):
+        super().__init__()
+        self.world_model = world_model
+        self.horizon, self.z_dim = horizon, z_dim
+
+    def split(self, theta):
+        steps, zd = self.horizon + 1, self.z_dim
+        n = steps * zd
+        lead = theta.shape[:-1]
+        return (theta[..., :n].reshape(*lead, steps, zd),
+                theta[..., n:2 * n].reshape(*lead, steps, zd), theta[..., 2 * n:])
+
+    def forward(self, theta, h, c, targets):
+        a_mu, a_sigma, a_c = self.split(theta)
+        return plan_free_energy(self.world_model, h, c, targets, torch.tanh(a_mu),
+                                F.softplus(a_sigma), a_c).total
+
+
+class ActiveInferencePlanner(LatentPlannerBase):
+    """Goal-directed latents by active inference (error regression), Han, Doya & Tani,
+    "Goal-Directed Planning by Reinforcement Learning and Active Inference", Sect. 2.4, Eq. (6)
+    and appendix A.2.3.
+
+    At env step ``t``, from the carried state ``h_{t-2}``, the observation ``x_t`` and the goal
+    observation ``x_goal``, a batch of ``num_candidates`` plans per env is optimised with the
+    model's weights frozen. A plan holds ``A^mu_tau``, ``A^sigma_tau`` for
+    ``tau = -1, 0, ..., N-1`` and ``A^c_tau`` for ``tau = 0..N-1``;
+    ``z_{t+tau} = tanh(A^mu_tau)`` (no sampling), ``sigma_tau = softplus(A^sigma_tau)`` (used
+    only in the KLs) and ``c = softmax(A^c)``. They minimise
+
+        F = KL(q(z_{t-1}) || p(z_{t-1} | h_{t-2})) - log p(x_t | dec(h_{t-1}))
+            + sum_{tau=0}^{N-1} [ KL(q(z_{t+tau}) || p(z_{t+tau} | h_{t+tau-1}))
+                                  - c_tau log p(x_goal | dec(h_{t+tau})) ]
+
+    with ``h_{t-1} = LSTM(z_{t-1}, h_{t-2})``, ``h_{t+tau} = LSTM(z_{t+tau}, h_{t+tau-1})``
+    (:func:`~torchrl_aif.planners.objective.plan_free_energy`), by RMSProp. The plans of
+    lower free energy are kept (``keep_fraction``), and among them the one with the smallest
+    expected steps to the goal ``l = sum_tau c_tau (tau + 1)``
+    (:func:`~torchrl_aif.planners.objective.select_plan`). Its ``tanh(A^mu_0)`` replaces ``z``
+    and its ``LSTM(tanh(A^mu_{-1}), h_{t-2})`` replaces the belief state: in
+    :func:`~torchrl_aif.modules.make_acting_policy` it sits after the prior step, and the
+    actor then acts from ``h_t = LSTM(z_t, h_{t-1})``.
+
+    The weights stay frozen: the objective runs with detached copies of the parameters under a
+    local ``torch.enable_grad()`` (collectors run under ``no_grad``), and gradients are taken
+    with ``torch.autograd.grad`` w.r.t. the plan only, so no ``.grad`` is ever left on the
+    model. The decoder and the likelihood run once per iteration on all ``N + 1`` steps of all
+    plans of all envs; only the LSTM recursion loops over steps.
+
+    Initialisation: ``A^mu ~ N(0, init_mu_std^2)`` (with 1, ``tanh`` spreads the candidates
+    over most of the latent box [-1, 1], where the prior means live; the candidates differ in
+    where they start, which is what the batch is for), ``A^sigma ~ N(init_sigma_mean,
+    init_sigma_std^2)`` (random as in the paper; with 0 and 1 the scales start in roughly
+    softplus(+-2) = [0.13, 2.1], the range of the prior's), ``A^c = 0`` (uniform ``c``).
+
+    Args:
+        world_model (VariationalRNN): the trained model; its ``rnn``, ``prior`` and
+            ``decoder`` (``forward``, ``log_prob``, ``mean``) are used, never updated.
+        horizon (int, optional): ``N``, the future steps planned. Default: 8 (the paper's).
+        num_candidates (int, optional): plans optimised in parallel per env from different
+            random starts. Default: 16 (the paper's batch size).
+        iterations (int, optional): RMSProp steps per env step. Default: 1000.
+        lr (float, optional): RMSProp learning rate. Default: 0.005.
+        decay (float, optional): RMSProp decay of the squared-gradient average (``alpha`` in
+            ``torch.optim.RMSprop``). Default: 0.9.
+        eps (float, optional): RMSProp's ``eps`` (PyTorch's convention: added to the root).
+            Default: 1e-8.
+        keep_fraction (float, optional): share of candidates (lowest free energy) among which
+            the quickest plan is chosen; in (0, 1]. Default: 0.5 (the paper's half).
+        init_mu_std (float, optional): std of the random ``A^mu``. Default: 1.0.
+        init_sigma_mean (float, optional): mean of the random ``A^sigma``. Default: 0.0.
+        init_sigma_std (float, optional): std of the random ``A^sigma``. Default: 1.0.
+        warm_start (bool, optional): start each env's candidates from its previous call's
+            plans shifted by one step (the new last step drawn afresh; envs with ``is_init``
+            and a changed batch start afresh). Off in the paper. Default: ``False``.
+        early_stop (bool, optional): stop when, over ``early_stop_window`` iterations, the
+            best free energy of every env improved by less than ``early_stop_rtol`` of its
+            magnitude. Default: ``False``.
+        early_stop_window (int, optional): Default: 50.
+        early_stop_rtol (float, optional): Default: 1e-3.
+        compile (bool, optional): run the objective through ``torch.compile`` (falls back to
+            eager, with a warning, where compilation fails). Default: ``False``.
+        goal (torch.Tensor, optional): a fixed goal observation ``[*obs]`` or ``[*batch,
+            *obs]`` to use instead of reading ``goal_key``. Default: ``None``.
+        observation_key (NestedKey, optional): ``x_t``. Default: ``"observation"``.
+        goal_key (NestedKey, optional): the goal observation (uint8 like the observation, or
+            float). Default: ``"goal_observation"``.
+        state_keys (pair of NestedKey, optional): the carried ``h_{t-2}``, ``c_{t-2}``.
+            Default: ``("h", "c")``.
+        belief_keys (pair of NestedKey, optional): where the refreshed ``h_{t-1}``,
+            ``c_{t-1}`` are written. Default: ``("belief_h", "belief_c")``.
+        z_key (NestedKey, optional): where ``z_t`` is written. Default: ``"z"``.
+        is_init_key (NestedKey, optional): episode-start flag. Default: ``"is_init"``.
+        free_energy_key (NestedKey, optional): the chosen plan's ``F``. Default:
+            ``"plan_free_energy"``.
+        goal_nll_key (NestedKey, optional): its goal term
+            ``-sum_tau c_tau log p(x_goal | dec(h_{t+tau}))``. Default: ``"plan_goal_nll"``.
+        goal_weights_key (NestedKey, optional): its ``c``, ``[N]``. Default:
+            ``"plan_goal_weights"``.
+        expected_steps_key (NestedKey, optional): its ``l``. Default:
+            ``"plan_expected_steps"``.
+        predictions_key (NestedKey, optional): its predicted observations ``x_{t+1..t+N}``
+            (the decoder's mean), ``[N, *obs]``. Default: ``"plan_predictions"``.
+        iterations_key (NestedKey, optional): iterations actually run. Default:
+            ``"plan_iterations"``.
+        write_predictions (bool, optional): write ``predictions_key``. Default: ``True``.
+
+    Examples:
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> from torchrl_aif.modules import VariationalRNN
+        >>> wm = VariationalRNN.for_pixels(z_dim=4, hidden_size=32, embed_size=32)
+        >>> planner = ActiveInferencePlanner(wm, iterations=5)
+        >>> td = TensorDict({
+        ...     "observation": torch.zeros(2, 12, 16, 16, dtype=torch.uint8),
+        ...     "goal_observation": torch.full((2, 12, 16, 16), 255, dtype=torch.uint8),
+        ...     "h": torch.zeros(2, 32), "c": torch.zeros(2, 32),
+        ...     "is_init": torch.ones(2, 1, dtype=torch.bool)}, [2])
+        >>> td = planner(td)
+        >>> td["z"].shape, td["belief_h"].shape, td["plan_goal_weights"].shape
+        (torch.Size([2, 4]), torch.Size([2, 32]), torch.Size([2, 8]))
+        >>> td["plan_predictions"].shape
+        torch.Size([2, 8, 12, 16, 16])
+    """
+
+    def __init__(
+        self,
+        world_model: VariationalRNN,
+        horizon: int = 8,
+        num_candidates: int = 16,
+        iterations: int = 1000,
+        lr: float = 0.005,
+        decay: float = 0.9,
+        eps: float = 1e-8,
+        keep_fraction: float = 0.5,
+        init_mu_std: float = 1.0,
+        init_sigma_mean: float = 0.0,
+        init_sigma_std: float = 1.0,
+        warm_start: bool = False,
+        early_stop: bool = False,
+        early_stop_window: int = 50,
+        early_stop_rtol: float = 1e-3,
+        compile: bool = False,
+        **keys,
+    ):
+        super().__init__(world_model, horizon=horizon, keep_fraction=keep_fraction, **keys)
+        for name, value in (("num_candidates", num_candidates), ("iterations", iterations),
+                            ("early_stop_window", early_stop_window)):
+            if int(value) != value or value < 1:
+                raise ValueError(f"{name} must be an integer >= 1, got {value}")
+        if lr <= 0 or not 0.0 <= decay < 1.0:
+            raise ValueError(f"need lr > 0 and decay in [0, 1), got lr={lr}, decay={decay}")
+        self.num_candidates, self.iterations = int(num_candidates), int(iterations)
+        self.lr, self.decay, self.eps = float(lr), float(decay), float(eps)
+        self.init_mu_std, self.init_sigma_mean = float(init_mu_std), float(init_sigma_mean)
+        self.init_sigma_std = float(init_sigma_std)
+        self.warm_start, self.early_stop = bool(warm_start), bool(early_stop)
+        self.early_stop_window, self.early_stop_rtol = int(early_stop_window), early_stop_rtol
+        self.objective = _PlanObjective(world_model, self.horizon, world_model.z_dim)
+        self.compile = bool(compile)
+        self._compiled = None
+        self._previous_plan: torch.Tensor | None = None
+
+    @property
+    def plan_size(self) -> int:
+        """Numbers per candidate: ``A^mu``, ``A^sigma`` (``(N + 1) * z_dim`` each), ``A^c``."""
+        return 2 * (self.horizon + 1) * self.world_model.z_dim + self.horizon
+
+    def _random_plan(self, shape, device, dtype):
+        steps, zd = self.horizon + 1, self.world_model.z_dim
+        a_mu = torch.randn(*shape, steps * zd, device=device, dtype=dtype) * self.init_mu_std
+        a_sigma = (torch.randn(*shape, steps * zd, device=device, dtype=dtype)
+                   * self.init_sigma_std + self.init_sigma_mean)
+        a_c = torch.zeros(*shape, self.horizon, device=device, dtype=dtype)
+        return torch.cat([a_mu, a_sigma, a_c], -1)
+
+    def _initial_plan(self, n_env, is_init, device, dtype):
+        theta = self._random_plan((n_env, self.num_candidates), device, dtype)
+        prev = self._previous_plan
+        if not self.warm_start or prev is None or prev.shape != theta.shape:
+            return theta
+        # shift by one step: the old z_t becomes the new z_{t-1} (it re-explains x_{t+1})
+        a_mu, a_sigma, a_c = self.objective.split(prev)
+        f_mu, f_sigma, f_c = self.objective.split(theta)
+        shifted = torch.cat([torch.cat([a_mu[..., 1:, :], f_mu[..., -1:, :]], -2).flatten(-2),
+                             torch.cat([a_sigma[..., 1:, :], f_sigma[..., -1:, :]],
+                                       -2).flatten(-2),
+                             torch.cat([a_c[..., 1:], f_c[..., -1:]], -1)], -1)
+        return torch.where(is_init.view(-1, 1, 1), theta, shifted)
+
+    def _objective_fn(self):
+        params = {f"world_model.{name}": p.detach()
+                  for name, p in self.objective.world_model.named_parameters()}
+        params.update({f"world_model.{name}": b
+                       for name, b in self.objective.world_model.named_buffers()})
+
+        def objective(theta, h, c, targets):
+            return torch.func.functional_call(self.objective, params, (theta, h, c, targets))
+
+        if not self.compile:
+            return objective
+        if self._compiled is None:
+            self._compiled = torch.compile(objective, dynamic=False)
+        compiled = self._compiled
+
+        def guarded(theta, h, c, targets):
+            try:
+                return compiled(theta, h, c, targets)
+            except Exception as err:  # no compiler or an unsupported backend: run eagerly
+                warnings.warn(f"torch.compile failed ({type(err).__name__}: {err}); "
+                              "planning eagerly", stacklevel=2)
+                self.compile = False
+                return objective(theta, h, c, targets)
+
+        return guarded
+
+    def _candidates(self, h, c, targets, is_init):
+        objective = self._objective_fn()
+        theta = self._initial_plan(h.shape[0], is_init, h.device, h.dtype).requires_grad_(True)
+        square_avg = torch.zeros_like(theta)
+        best_history = []
+        iterations = 0
+        with torch.enable_grad():
+            for iterations in range(1, self.iterations + 1):  # noqa: B007
+                free_energy = objective(theta, h, c, targets)
+                (grad,) = torch.autograd.grad(free_energy.sum(), theta)
+                with torch.no_grad():  # torch.optim.RMSprop's update, on the plan only
+                    square_avg.mul_(self.decay).addcmul_(grad, grad, value=1 - self.decay)
+                    theta.addcdiv_(grad, square_avg.sqrt().add_(self.eps), value=-self.lr)
+                if self.early_stop and self._converged(free_energy, best_history, iterations):
+                    break
+        theta = theta.detach()
+        if self.warm_start:
+            self._previous_plan = theta.clone()
+        a_mu, a_sigma, a_c = self.objective.split(theta)
+        return torch.tanh(a_mu), F.softplus(a_sigma), a_c, iterations
+
+    def _converged(self, free_energy, history, iteration) -> bool:
+        if iteration % self.early_stop_window:
+            return False
+        best = free_energy.detach().min(-1).values
+        history.append(best)
+        if len(history) < 2:
+            return False
+        previous = history[-2]
+        return bool(((previous - best) <= self.early_stop_rtol * previous.abs()).all())

@@ -1,0 +1,126 @@
+"""The free energy of Eq. (6) minimised by the cross-entropy method instead of gradients."""
+
+from __future__ import annotations
+
+import torch
+
+from torchrl_aif.modules.world_model import VariationalRNN
+from torchrl_aif.planners.active_inference import LatentPlannerBase
+from torchrl_aif.planners.objective import plan_free_energy
+
+__all__ = ["CEMLatentPlanner"]
+
+
+class CEMLatentPlanner(LatentPlannerBase):
+    """Goal-directed latents by the cross-entropy method on the free energy of Eq. (6)
+    (Han, Doya & Tani, Sect. 2.4), as the authors' later public work plans its latents by an
+    evolution strategy.
+
+    Same interface, keys and objective as
+    :class:`~torchrl_aif.planners.ActiveInferencePlanner`, without gradients. The search
+    variables are the pre-``tanh`` latents ``A^mu_tau`` (``tau = -1..N-1``) and the logits
+    ``A^c_tau``, drawn from independent Gaussians per env. Each generation draws
+    ``population`` plans, scores them, and refits the Gaussians' means and standard deviations
+    to the ``num_elites`` plans of lowest free energy. The posterior scales are not searched:
+    they enter Eq. (6) only through the KLs, whose minimum over them is at the prior's own
+    scale, so ``F`` is scored at that minimum
+    (``KL = 0.5 * ||(z - mu_p) / sigma_p||^2``). The search stops after ``generations``, or
+    earlier (``early_stop``) once every sampling standard deviation of ``A^mu`` is below
+    ``min_std``. The final elites and the means are the candidates the paper's selection
+    (``keep_fraction``, then the smallest expected steps ``l``) chooses from.
+
+    Args:
+        world_model (VariationalRNN): the trained model (frozen: scored under ``no_grad``).
+        horizon (int, optional): ``N``. Default: 8.
+        population (int, optional): plans drawn per generation per env. Default: 256 (the
+            authors' later code).
+        num_elites (int, optional): plans the Gaussians are refitted to. Default: 32.
+        generations (int, optional): most generations per env step. Default: 30.
+        init_std (float, optional): initial std of ``A^mu`` (mean 0). Default: 1.0.
+        init_logit_std (float, optional): initial std of ``A^c`` (mean 0). Default: 1.0.
+        min_std (float, optional): the early-stop threshold. Default: 0.05.
+        smoothing (float, optional): weight of the old mean and std in each refit (0 refits
+            to the elites alone). Default: 0.0.
+        early_stop (bool, optional): Default: ``True``.
+        keep_fraction (float, optional): as in ``ActiveInferencePlanner``. Default: 0.5.
+        **keys: ``goal``, ``observation_key``, ``goal_key``, ``state_keys``, ``belief_keys``,
+            ``z_key``, ``is_init_key``, the diagnostic keys and ``write_predictions``, as in
+            :class:`~torchrl_aif.planners.ActiveInferencePlanner`; ``plan_iterations``
+            counts generations.
+
+    Memory grows with ``population * (horizon + 1)`` decoder outputs per env; lower the
+    population when planning for many envs at once.
+
+    Examples:
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> from torchrl_aif.modules import VariationalRNN
+        >>> wm = VariationalRNN.for_vectors(3, z_dim=2, hidden_size=16)
+        >>> planner = CEMLatentPlanner(wm, population=64, num_elites=8, generations=5,
+        ...                            goal=torch.ones(3))
+        >>> td = TensorDict({"observation": torch.zeros(3), "h": torch.zeros(16),
+        ...                  "c": torch.zeros(16), "is_init": torch.ones(1, dtype=torch.bool)},
+        ...                 [])
+        >>> planner(td)["z"].shape
+        torch.Size([2])
+    """
+
+    def __init__(
+        self,
+        world_model: VariationalRNN,
+        horizon: int = 8,
+        population: int = 256,
+        num_elites: int = 32,
+        generations: int = 30,
+        init_std: float = 1.0,
+        init_logit_std: float = 1.0,
+        min_std: float = 0.05,
+        smoothing: float = 0.0,
+        early_stop: bool = True,
+        keep_fraction: float = 0.5,
+        **keys,
+    ):
+        super().__init__(world_model, horizon=horizon, keep_fraction=keep_fraction, **keys)
+        for name, value in (("population", population), ("num_elites", num_elites),
+                            ("generations", generations)):
+            if int(value) != value or value < 1:
+                raise ValueError(f"{name} must be an integer >= 1, got {value}")
+        if num_elites > population:
+            raise ValueError(f"num_elites ({num_elites}) must not exceed population "
+                             f"({population})")
+        if not 0.0 <= smoothing < 1.0:
+            raise ValueError(f"smoothing must lie in [0, 1), got {smoothing}")
+        self.population, self.num_elites = int(population), int(num_elites)
+        self.generations = int(generations)
+        self.init_std, self.init_logit_std = float(init_std), float(init_logit_std)
+        self.min_std, self.smoothing = float(min_std), float(smoothing)
+        self.early_stop = bool(early_stop)
+
+    @torch.no_grad()
+    def _candidates(self, h, c, targets, is_init):
+        n_env, steps, zd = h.shape[0], self.horizon + 1, self.world_model.z_dim
+        mean_u = h.new_zeros(n_env, 1, steps, zd)
+        std_u = torch.full_like(mean_u, self.init_std)
+        mean_c = h.new_zeros(n_env, 1, self.horizon)
+        std_c = torch.full_like(mean_c, self.init_logit_std)
+        generation = 0
+        for generation in range(1, self.generations + 1):  # noqa: B007
+            u = mean_u + std_u * torch.randn(n_env, self.population, steps, zd,
+                                             dtype=h.dtype, device=h.device)
+            a_c = mean_c + std_c * torch.randn(n_env, self.population, self.horizon,
+                                               dtype=h.dtype, device=h.device)
+            fe = plan_free_energy(self.world_model, h, c, targets, torch.tanh(u), None,
+                                  a_c).total
+            elite = fe.topk(self.num_elites, -1, largest=False).indices
+            u = u.gather(1, elite[..., None, None].expand(-1, -1, steps, zd))
+            a_c = a_c.gather(1, elite[..., None].expand(-1, -1, self.horizon))
+            s = self.smoothing
+            mean_u = s * mean_u + (1 - s) * u.mean(1, keepdim=True)
+            std_u = s * std_u + (1 - s) * u.std(1, keepdim=True, correction=0)
+            mean_c = s * mean_c + (1 - s) * a_c.mean(1, keepdim=True)
+            std_c = s * std_c + (1 - s) * a_c.std(1, keepdim=True, correction=0)
+            if self.early_stop and bool((std_u < self.min_std).all()):
+                break
+        u = torch.cat([u, mean_u], 1)
+        a_c = torch.cat([a_c, mean_c], 1)
+        return torch.tanh(u), None, a_c, generation

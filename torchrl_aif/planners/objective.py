@@ -1,0 +1,153 @@
+"""The free energy of a plan with respect to a goal observation (paper Sect. 2.4, Eq. 6).
+
+At env step ``t`` a plan is a sequence of latents ``z_{t-1}, z_t, ..., z_{t+N-1}`` (the
+postdicted previous latent, then ``N`` future ones), their posterior scales and the weights
+``c_0..c_{N-1}`` (DESIGN.md, "Goal-directed step"). From the carried state ``h_{t-2}``:
+
+    h_{t-1} = LSTM(z_{t-1}, h_{t-2}),   h_{t+tau} = LSTM(z_{t+tau}, h_{t+tau-1}),
+
+    F = KL(q(z_{t-1}) || p(z_{t-1} | h_{t-2})) - log p(x_t | dec(h_{t-1}))
+        + sum_{tau=0}^{N-1} [ KL(q(z_{t+tau}) || p(z_{t+tau} | h_{t+tau-1}))
+                              - c_tau log p(x_goal | dec(h_{t+tau})) ].
+
+The decoder and its likelihood run once per evaluation on all ``N + 1`` states of all plans;
+only the LSTM recursion loops over steps. The likelihood is the decoder's ``log_prob``, so the
+objective serves any env whose world model is built from
+:class:`~torchrl_aif.modules.VariationalRNN`'s parts.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import torch
+
+from torchrl_aif.modules.world_model import VariationalRNN, gaussian_kl
+
+__all__ = [
+    "PlanFreeEnergy",
+    "expected_steps",
+    "plan_free_energy",
+    "plan_targets",
+    "select_plan",
+]
+
+
+@dataclass
+class PlanFreeEnergy:
+    """The terms of Eq. (6) for a batch of plans, each ``[*batch]`` unless noted.
+
+    ``total`` is ``F``; ``kl`` the KL terms summed over the ``N + 1`` steps;
+    ``observation_nll`` is ``-log p(x_t | dec(h_{t-1}))``; ``goal_nll`` the weighted
+    ``-sum_tau c_tau log p(x_goal | dec(h_{t+tau}))``; ``goal_weights`` the ``c_tau``
+    (``[*batch, N]``). ``belief`` is ``(h_{t-1}, c_{t-1})`` and ``decoder_params`` the
+    decoder's output for the ``N`` future steps (``[*batch, N, *]``), when asked for.
+    """
+
+    total: torch.Tensor
+    kl: torch.Tensor
+    observation_nll: torch.Tensor
+    goal_nll: torch.Tensor
+    goal_weights: torch.Tensor
+    belief: tuple[torch.Tensor, torch.Tensor] | None = None
+    decoder_params: torch.Tensor | None = None
+
+
+def plan_targets(observation: torch.Tensor, goal: torch.Tensor, horizon: int) -> torch.Tensor:
+    """The observations the ``N + 1`` planned states must predict: ``[x_t, x_goal * N]``.
+
+    ``observation`` and ``goal`` are ``[E, *obs]`` floats; returns ``[E, 1, N + 1, *obs]``
+    (the singleton broadcasts over candidate plans).
+    """
+    goal = goal.unsqueeze(1).expand(goal.shape[0], horizon, *goal.shape[1:])
+    return torch.cat([observation.unsqueeze(1), goal], 1).unsqueeze(1)
+
+
+def plan_free_energy(
+    world_model: VariationalRNN,
+    h: torch.Tensor,
+    c: torch.Tensor,
+    targets: torch.Tensor,
+    z: torch.Tensor,
+    scale: torch.Tensor | None,
+    goal_logits: torch.Tensor,
+    return_details: bool = False,
+) -> PlanFreeEnergy:
+    """Eq. (6) for plans ``z [E, K, N + 1, z_dim]`` from carried states ``h, c [E, H]``.
+
+    Args:
+        world_model: the (frozen) model; its ``rnn``, ``prior``, ``decoder`` are used.
+        h, c: ``h_{t-2}`` per env, shared by that env's ``K`` plans.
+        targets: :func:`plan_targets` (``[E, 1, N + 1, *obs]``).
+        z: ``tanh(A^mu)``, the posterior means (and the latents: no sampling).
+        scale: ``softplus(A^sigma)``, same shape as ``z``; ``None`` puts each posterior scale
+            at its optimum, the prior's own, where ``KL = 0.5 * ||(z - mu_p) / sigma_p||^2``
+            (the scales enter Eq. (6) only through the KLs, so this is the minimum over them).
+        goal_logits: ``A^c``, ``[E, K, N]``; ``c = softmax(A^c)``.
+        return_details: also return the belief ``h_{t-1}`` and the future decoder outputs.
+    """
+    steps = z.shape[-2]
+    h0 = h.unsqueeze(1).expand(*z.shape[:2], h.shape[-1])
+    h_t, c_t = h0, c.unsqueeze(1).expand_as(h0)
+    states, cells = [], []
+    for k in range(steps):  # the recursion is sequential; everything else is batched
+        h_t, c_t = world_model.rnn(z[..., k, :], h_t, c_t)
+        states.append(h_t)
+        cells.append(c_t)
+    h_seq = torch.stack(states, -2)  # h_{t-1}, h_t, ..., h_{t+N-1}
+    prior_loc, prior_scale = world_model.prior(torch.cat([h0.unsqueeze(-2), h_seq[..., :-1, :]],
+                                                         -2))
+    if scale is None:
+        kl = 0.5 * ((z - prior_loc) / prior_scale).pow(2).sum(-1)
+    else:
+        kl = gaussian_kl(z, scale, prior_loc, prior_scale)
+    params = world_model.decoder(h_seq)  # one call: all steps and plans
+    log_lik = world_model.decoder.log_prob(params, targets)  # [E, K, N + 1]
+    weights = torch.softmax(goal_logits, -1)
+    goal_nll = -(weights * log_lik[..., 1:]).sum(-1)
+    observation_nll = -log_lik[..., 0]
+    kl = kl.sum(-1)
+    out = PlanFreeEnergy(kl + observation_nll + goal_nll, kl, observation_nll, goal_nll, weights)
+    if return_details:
+        out.belief = (states[0], cells[0])
+        out.decoder_params = params[:, :, 1:]
+    return out
+
+
+def expected_steps(goal_weights: torch.Tensor) -> torch.Tensor:
+    """``l = sum_tau c_tau (tau + 1)``, the expected steps to the goal (appendix A.2.3)."""
+    n = goal_weights.shape[-1]
+    steps = torch.arange(1, n + 1, dtype=goal_weights.dtype, device=goal_weights.device)
+    return (goal_weights * steps).sum(-1)
+
+
+def select_plan(free_energy: torch.Tensor, goal_weights: torch.Tensor,
+                keep_fraction: float = 0.5) -> torch.Tensor:
+    """The paper's choice among candidate plans (appendix A.2.3).
+
+    Keep the ``ceil(keep_fraction * K)`` plans of lowest free energy, then take the one with
+    the smallest expected steps ``l`` (:func:`expected_steps`); a tie in ``l`` goes to the lower
+    free energy. NaN free energies sort last.
+
+    Args:
+        free_energy: ``[..., K]``. goal_weights: ``c``, ``[..., K, N]``.
+        keep_fraction: in ``(0, 1]``; 0.5 is the paper's "lower half".
+
+    Returns:
+        ``[...]`` int64 indices into ``K``.
+
+    Examples:
+        >>> fe = torch.tensor([3.0, 1.0, 2.0, 9.0])
+        >>> c = torch.tensor([[0.0, 1.0], [0.0, 1.0], [1.0, 0.0], [1.0, 0.0]])  # l = 2, 2, 1, 1
+        >>> int(select_plan(fe, c, 0.5))  # lower half {1, 2}; plan 2 is the quicker
+        2
+    """
+    if not 0.0 < keep_fraction <= 1.0:
+        raise ValueError(f"keep_fraction must lie in (0, 1], got {keep_fraction}")
+    k = free_energy.shape[-1]
+    n_keep = max(1, math.ceil(keep_fraction * k - 1e-9))
+    order = torch.sort(free_energy, dim=-1, stable=True).indices[..., :n_keep]
+    steps = expected_steps(goal_weights).gather(-1, order)
+    best = steps.argmin(-1, keepdim=True)  # first minimum: the lower free energy among ties
+    return order.gather(-1, best).squeeze(-1)
