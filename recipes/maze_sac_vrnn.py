@@ -7,6 +7,7 @@ replay buffer, collector, then one loop that collects, updates, evaluates and ch
     python recipes/maze_sac_vrnn.py                                  # the paper's settings
     python recipes/maze_sac_vrnn.py preset=smoke logger=csv run_dir=runs/smoke
     python recipes/maze_sac_vrnn.py resume=runs/smoke                # continue a killed run
+    python recipes/maze_sac_vrnn.py resume=runs/smoke collector.total_frames=600  # extend it
 
 Every field of :class:`Config` can be set as ``key=value`` (dotted for sections).
 """
@@ -27,7 +28,6 @@ import numpy as np
 import torch
 import tqdm
 from torchrl.collectors import Collector
-from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from torchrl_aif.data import REPLAY_KEYS, make_sequence_replay_buffer, replay_capacity
 from torchrl_aif.envs import MazeLayout, make_maze_env
@@ -90,6 +90,7 @@ class Config:
     preset: str = "paper"
     seed: int = 0
     device: str = "cpu"
+    num_threads: int = 1  # torch CPU threads; 1 avoids OpenMP spin on small, busy CPUs
     run_dir: str | None = None  # default: runs/maze_sac_vrnn/<preset>-seed<seed>
     resume: str | None = None  # a run directory to continue from its last checkpoint
     logger: Literal["wandb", "csv", "none"] = "wandb"
@@ -121,9 +122,11 @@ def parse_config(argv: list[str]) -> Config:
     if preset not in PRESETS:
         raise ConfigError(f"unknown preset {preset!r} (known: {sorted(PRESETS)})")
     resume = [a.split("=", 1)[1] for a in argv if a.startswith("resume=")]
-    if resume:  # a resumed run keeps its saved configuration
+    if resume:  # a resumed run keeps its saved configuration, plus explicit overrides
         saved = json.loads((Path(resume[-1]) / "config.json").read_text())
         cfg = config_from_dict(Config, saved)
+        rest = [a for a in argv if not a.startswith(("resume=", "preset=", "run_dir="))]
+        cfg = apply_overrides(cfg, rest)
         return dataclasses.replace(cfg, resume=resume[-1], run_dir=resume[-1])
     return apply_overrides(Config(), PRESETS[preset] + list(argv))
 
@@ -156,8 +159,8 @@ def make_logger(cfg: Config, run_dir: Path):
         from torchrl.record.loggers.csv import CSVLogger
         return CSVLogger(exp_name=name, log_dir=str(run_dir / "logs"))
     from torchrl.record.loggers.wandb import WandbLogger
-    return WandbLogger(exp_name=name, offline=True, save_dir=str(run_dir), project=cfg.wandb_project,
-                       config=config_to_dict(cfg))
+    return WandbLogger(exp_name=name, offline=True, save_dir=str(run_dir),
+                       project=cfg.wandb_project, config=config_to_dict(cfg))
 
 
 def rng_state() -> dict:
@@ -176,9 +179,11 @@ def main(argv: list[str]) -> dict:
     cfg = parse_config(argv)
     run_dir = Path(cfg.run_dir or f"runs/maze_sac_vrnn/{cfg.preset}-seed{cfg.seed}")
     run_dir.mkdir(parents=True, exist_ok=True)
-    if not cfg.resume:
-        (run_dir / "config.json").write_text(json.dumps(config_to_dict(cfg), indent=2))
+    saved = {**config_to_dict(cfg), "resume": None, "run_dir": str(run_dir)}
+    (run_dir / "config.json.tmp").write_text(json.dumps(saved, indent=2))
+    (run_dir / "config.json.tmp").replace(run_dir / "config.json")
     print(json.dumps(config_to_dict(cfg), indent=2))
+    torch.set_num_threads(cfg.num_threads)
     torch.manual_seed(cfg.seed)
     np.random.seed(cfg.seed)
     random.seed(cfg.seed)
@@ -265,7 +270,8 @@ def train(cfg, run_dir, collector, updater, policy, eval_env, replay_buffer, che
             history.append({"kind": "eval", "frames": counters["frames"], **summary})
             log(logger, {f"eval/{k}": v for k, v in summary.items()}, counters["frames"])
             tqdm.tqdm.write(f"[{counters['frames']} frames] eval success "
-                            f"{summary['success_rate']:.2f}, steps {summary['steps_to_success']:.1f}")
+                            f"{summary['success_rate']:.2f}, "
+                            f"steps {summary['steps_to_success']:.1f}")
         if counters["frames"] // cfg.checkpoint_every > (counters["frames"] - batch.numel()) \
                 // cfg.checkpoint_every or counters["frames"] >= c.total_frames:
             save_checkpoint(checkpoints, updater, replay_buffer, counters, history)

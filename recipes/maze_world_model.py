@@ -34,7 +34,11 @@ import numpy as np  # noqa: E402
 import torch  # noqa: E402
 from torchrl.collectors import Collector  # noqa: E402
 
-from torchrl_aif.data import REPLAY_KEYS, make_sequence_replay_buffer  # noqa: E402
+from torchrl_aif.data import (  # noqa: E402
+    REPLAY_KEYS,
+    BurnIn,  # noqa: E402
+    make_sequence_replay_buffer,
+)
 from torchrl_aif.envs import MazeLayout, make_maze_env  # noqa: E402
 from torchrl_aif.modules import (  # noqa: E402
     TanhGaussianActorHead,
@@ -44,7 +48,6 @@ from torchrl_aif.modules import (  # noqa: E402
 )
 from torchrl_aif.modules.world_model import observation_to_float  # noqa: E402
 from torchrl_aif.objectives import FreeEnergyLoss  # noqa: E402
-from torchrl_aif.data import BurnIn  # noqa: E402
 from torchrl_aif.utils import apply_overrides  # noqa: E402
 from torchrl_aif.utils.config import ConfigError  # noqa: E402
 
@@ -65,6 +68,7 @@ class Config:
     horizon: int = 8
     log_every: int = 250
     max_steps: int = 40
+    num_threads: int = 1
 
 
 def make_env(max_steps: int, hidden: int):
@@ -179,6 +183,7 @@ def picture(world_model, episode, path, horizon: int, start: int = 4):
 
 def main(argv):
     cfg = apply_overrides(Config(), argv)
+    torch.set_num_threads(cfg.num_threads)
     run_dir = Path(cfg.run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
     torch.manual_seed(cfg.seed)

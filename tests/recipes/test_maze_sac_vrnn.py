@@ -57,6 +57,14 @@ def test_smoke_preset_runs_end_to_end_and_writes_its_outputs(tmp_path):
     assert state["updater"]["updates"] == (300 - 90) // 3
     assert list((run_dir / "logs").rglob("*.csv")), "the csv logger wrote no scalars"
 
+    # A finished run is extended by resuming it with a larger frame budget.
+    out = _run(f"resume={run_dir}", "collector.total_frames=360", "progress=false")
+    assert out.returncode == 0, out.stderr[-3000:]
+    state, _ = _state(run_dir)
+    assert state["counters"]["frames"] == 360
+    assert state["updater"]["updates"] == (360 - 90) // 3
+    assert json.loads((run_dir / "config.json").read_text())["collector"]["total_frames"] == 360
+
 
 def test_a_run_killed_with_sigkill_resumes_from_its_last_checkpoint(tmp_path):
     run_dir = tmp_path / "killed"

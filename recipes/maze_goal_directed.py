@@ -1,0 +1,180 @@
+"""Goal-directed behaviour: plan with the trained habitual agent's world model (Sect. 2.4).
+
+Loads the last checkpoint of a ``maze_sac_vrnn.py`` run, then plays ``episodes`` episodes
+habitually and the same number goal-directed -- the active-inference planner in the policy's
+planner slot, given the effective goal's observation -- from the same seeds (so the same goals and
+start positions). Prints and saves ``goal_directed.json`` (success rate, steps to the goal,
+wrong-goal-first rate, collisions, wall time per env step) and the paper's figures:
+``fig3c_trajectories.png`` (habitual row, goal-directed row, one column per goal) and
+``fig3d_predictions.png`` (actual vs predicted north-camera frames along one goal-directed
+episode, with ``c_tau`` under each prediction).
+
+    python recipes/maze_goal_directed.py run=runs/paper-seed0 episodes=50 planner.iterations=100
+    python recipes/maze_goal_directed.py run=runs/paper-seed0 episodes=4 planner.mode=cem
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Literal
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import torch  # noqa: E402
+from torchrl.envs.utils import ExplorationType, set_exploration_type  # noqa: E402
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from maze_sac_vrnn import Config as TrainConfig  # noqa: E402
+from maze_sac_vrnn import make_agent  # noqa: E402
+
+from torchrl_aif.envs import MazeLayout, make_maze_env  # noqa: E402
+from torchrl_aif.evaluation import (  # noqa: E402
+    episode_record,
+    evaluate_policy,
+    json_safe,
+    records_to_json,
+)
+from torchrl_aif.evaluation.plots import plot_trajectories  # noqa: E402
+from torchrl_aif.modules import make_state_primer  # noqa: E402
+from torchrl_aif.planners import ActiveInferencePlanner, CEMLatentPlanner  # noqa: E402
+from torchrl_aif.utils import CheckpointManager, apply_overrides, config_from_dict  # noqa: E402
+from torchrl_aif.utils.config import ConfigError  # noqa: E402
+
+
+@dataclass(frozen=True)
+class PlannerConfig:
+    mode: Literal["gradient", "cem"] = "gradient"
+    iterations: int = 1000  # the paper's; CEM: generations
+    num_candidates: int = 16  # the paper's; CEM: population
+    horizon: int = 8
+    lr: float = 0.005
+    decay: float = 0.9
+    warm_start: bool = False
+    early_stop: bool = False
+
+
+@dataclass(frozen=True)
+class Config:
+    run: str = "runs/maze_sac_vrnn/paper-seed0"  # the habitual run to load
+    out_dir: str | None = None  # default: <run>/goal_directed
+    episodes: int = 50
+    seed: int = 20_000
+    skip_habitual: bool = False
+    num_threads: int = 1
+    planner: PlannerConfig = field(default_factory=PlannerConfig)
+
+
+def make_planner(world_model, p: PlannerConfig):
+    if p.mode == "cem":
+        return CEMLatentPlanner(world_model, horizon=p.horizon, population=p.num_candidates,
+                                generations=p.iterations)
+    return ActiveInferencePlanner(world_model, horizon=p.horizon,
+                                  num_candidates=p.num_candidates, iterations=p.iterations,
+                                  lr=p.lr, decay=p.decay, warm_start=p.warm_start,
+                                  early_stop=p.early_stop)
+
+
+def load_run(run_dir: Path):
+    train_cfg = config_from_dict(TrainConfig, json.loads((run_dir / "config.json").read_text()))
+    env = make_eval_env(train_cfg)
+    agent = make_agent(train_cfg, env.observation_spec["observation"].shape)
+    state = CheckpointManager(run_dir).load()
+    agent.load_state_dict(state["agent"])
+    agent.eval()
+    return train_cfg, agent, env, state["counters"]["frames"]
+
+
+def make_eval_env(train_cfg):
+    layout = dataclasses.replace(MazeLayout.paper(), max_steps=train_cfg.max_steps)
+    env = make_maze_env(layout=layout, goal_observation=True)
+    env.append_transform(make_state_primer(train_cfg.model.hidden_size, 2))
+    return env
+
+
+def plot_predictions(rollout, path, camera: int = 3, max_rows: int = 4):
+    """Fig. 3d: for the first planning steps of an episode, the predicted north-camera frames
+    ``x_{t+1..t+N}`` (with ``c_tau``) under the frames actually observed."""
+    obs = torch.cat([rollout["observation"], rollout["next", "observation"][-1:]], 0)
+    preds = rollout["plan_predictions"]  # [T, N, C, H, W]
+    weights = rollout["plan_goal_weights"]  # [T, N]
+    T, N = preds.shape[:2]
+    steps = list(range(0, T, max(1, T // max_rows)))[:max_rows]
+    cols = min(N, obs.shape[0] - 1)
+    fig, axes = plt.subplots(1 + len(steps), cols + 1, figsize=(1.3 * (cols + 1),
+                                                                1.5 * (1 + len(steps))))
+    rgb = slice(4 * camera, 4 * camera + 3)
+
+    def show(ax, img, title=None):
+        ax.imshow(img[rgb].float().permute(1, 2, 0).clamp(0, 255 if img.dtype == torch.uint8
+                                                         else 1).numpy() /
+                  (255.0 if img.dtype == torch.uint8 else 1.0), interpolation="nearest")
+        ax.set_xticks([])
+        ax.set_yticks([])
+        if title:
+            ax.set_title(title, fontsize=7)
+
+    for j in range(cols + 1):
+        show(axes[0, j], obs[j], f"actual t={j}")
+    axes[0, 0].set_ylabel("actual", fontsize=7)
+    for i, t in enumerate(steps, start=1):
+        axes[i, 0].axis("off")
+        axes[i, 0].text(0.5, 0.5, f"plan at\nt={t}", ha="center", va="center", fontsize=8)
+        for k in range(cols):
+            show(axes[i, k + 1], preds[t, k], f"t+{k + 1} ({float(weights[t, k]):.2f})")
+    fig.suptitle("north camera: actual frames (top) and the chosen plan's predictions "
+                 "(c_tau in parentheses)", fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def main(argv):
+    cfg = apply_overrides(Config(), argv)
+    torch.set_num_threads(cfg.num_threads)
+    run_dir = Path(cfg.run)
+    out_dir = Path(cfg.out_dir or run_dir / "goal_directed")
+    out_dir.mkdir(parents=True, exist_ok=True)
+    train_cfg, agent, env, frames = load_run(run_dir)
+    print(f"loaded {run_dir} ({frames} training frames); planner {cfg.planner}")
+    planner = make_planner(agent.world_model, cfg.planner)
+    rows, results = {}, {"run": str(run_dir), "training_frames": frames,
+                         "planner": dataclasses.asdict(cfg.planner), "episodes": cfg.episodes}
+    if not cfg.skip_habitual:
+        summary, records = evaluate_policy(env, agent.policy(), cfg.episodes, cfg.seed)
+        results["habitual"], rows["habitual"] = summary, records
+        print("habitual:", json.dumps(json_safe(summary)))
+    t0 = time.perf_counter()
+    summary, records = evaluate_policy(env, agent.policy(planner), cfg.episodes, cfg.seed)
+    results["goal_directed"], rows["goal-directed"] = summary, records
+    results["goal_directed_wall_seconds"] = time.perf_counter() - t0
+    print("goal-directed:", json.dumps(json_safe(summary)))
+    (out_dir / "goal_directed.json").write_text(json.dumps(json_safe({
+        **results, "records": {k: records_to_json(v) for k, v in rows.items()}}), indent=2))
+    plot_trajectories(dataclasses.replace(MazeLayout.paper(), max_steps=train_cfg.max_steps),
+                      rows, out_dir / "fig3c_trajectories.png")
+    # One more goal-directed episode, kept whole, for the predictions figure.
+    env.set_seed(cfg.seed)
+    with set_exploration_type(ExplorationType.DETERMINISTIC), torch.no_grad():
+        rollout = env.rollout(train_cfg.max_steps, agent.policy(planner),
+                              break_when_any_done=True)
+    plot_predictions(rollout, out_dir / "fig3d_predictions.png")
+    example = episode_record(rollout)
+    print(f"example episode: success {example.success} in {example.steps} steps; figures in "
+          f"{out_dir}")
+    env.close()
+    return results
+
+
+if __name__ == "__main__":
+    try:
+        main(sys.argv[1:])
+    except ConfigError as err:
+        print(f"configuration error: {err}", file=sys.stderr)
+        sys.exit(2)

@@ -1,0 +1,352 @@
+"""Habitual, then goal-directed behaviour on the two-goal point mass: the library beyond the maze.
+
+Han, Doya & Tani, "Goal-Directed Planning by Reinforcement Learning and Active Inference", on a
+vector-observation TorchRL env (``torchrl_aif/PointMass-v0``) with a Gaussian likelihood and no
+maze code. Reads top to bottom: config, env, agent, replay buffer, collector, the habitual
+learning loop (one joint world-model + SAC step every 3 frames after a random phase), then
+``eval.episodes`` episodes habitually and the same episodes goal-directed (the active-inference
+planner in the policy's planner slot, given the effective goal's observation), from the same
+seeds. Writes ``report.json`` (success rate, steps to the goal, wrong-goal-first rate, wall
+seconds per env step, for a random policy too) and ``trajectories.png`` (rows habitual /
+goal-directed, one column per effective goal) to the run directory.
+
+    python recipes/point_mass_goal_directed.py                            # train + evaluate
+    python recipes/point_mass_goal_directed.py preset=smoke run_dir=runs/pm-smoke
+    python recipes/point_mass_goal_directed.py load=runs/point_mass/default-seed0 \\
+        planner.iterations=200 run_dir=runs/pm-it200      # re-evaluate a trained agent
+
+Every field of :class:`Config` can be set as ``key=value`` (dotted for sections).
+
+Departures from the maze recipe's (paper) defaults, for a 2-D task on a few CPU minutes: short
+episodes (20 steps: enough to visit both goals, 4-5 steps to the nearer), small networks (LSTM
+64, z 4, MLPs 64), 1,500 random frames and 24,000 frames in all; gamma 0.8 and the rest of the
+paper's optimisation as they are.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import json
+import math
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+import torch  # noqa: E402
+import tqdm  # noqa: E402
+from torchrl.collectors import Collector  # noqa: E402
+
+from torchrl_aif.data import REPLAY_KEYS, make_sequence_replay_buffer, replay_capacity  # noqa: E402
+from torchrl_aif.envs.point_mass import make_point_mass_env, unwrap_point_mass  # noqa: E402
+from torchrl_aif.evaluation import evaluate_policy, json_safe, records_to_json  # noqa: E402
+from torchrl_aif.modules import VariationalRNN, make_state_primer  # noqa: E402
+from torchrl_aif.planners import ActiveInferencePlanner  # noqa: E402
+from torchrl_aif.trainers import HabitualAgent, JointUpdater  # noqa: E402
+from torchrl_aif.utils import apply_overrides, config_from_dict  # noqa: E402
+from torchrl_aif.utils.config import ConfigError, config_to_dict  # noqa: E402
+
+
+# --- configuration --------------------------------------------------------------------------
+@dataclass(frozen=True)
+class EnvConfig:
+    max_steps: int = 20  # time limit: the nearer goal is 4-5 steps away, the far one 8 more
+    max_step: float = 0.2  # action box [-0.2, 0.2]^2 in the arena [-1, 1]^2
+    goal_radius: float = 0.2
+    goal_reward: float = 10.0
+    collision_penalty: float = 0.0
+
+
+@dataclass(frozen=True)
+class ModelConfig:
+    z_dim: int = 4
+    hidden_size: int = 64  # LSTM
+    embed_size: int = 32  # MLP encoder output
+    mlp_size: int = 64  # prior / posterior MLP width
+    sac_hidden: tuple[int, ...] = (64, 64)
+    kl_weight: float = 1.0  # free energy, Eq. (5)
+
+
+@dataclass(frozen=True)
+class OptimConfig:
+    lr: float = 3e-4  # Adam, A.2.2
+    alpha_lr: float = 3e-4
+    gamma: float = 0.8  # A.2.2
+    tau: float = 0.005
+    init_alpha: float = 1.0
+    # SAC's target entropy; none: -|A| for a unit action box, shifted by |A| log(action_high)
+    # because the entropy of the same squashed Gaussian shrinks with the box it is scaled to
+    target_entropy: float | None = None
+    rl_weight: float = 1.0  # weight of the SAC losses in the joint gradient into the RNN
+    max_grad_norm: float | None = 100.0
+
+
+@dataclass(frozen=True)
+class CollectorConfig:
+    total_frames: int = 24_000
+    random_frames: int = 1_500
+    frames_per_batch: int = 30
+    update_every: int = 3  # one world-model + one SAC step every 3 env steps (A.2.2)
+    ou_theta: float = 0.3  # motor noise inverse time-scale (A.2.2)
+
+
+@dataclass(frozen=True)
+class ReplayConfig:
+    max_episodes: int = 2500  # A.2.2
+    num_slices: int = 8
+    slice_len: int = 16
+
+
+@dataclass(frozen=True)
+class PlannerConfig:
+    iterations: int = 100  # the paper's 1000 is not needed here: see the README's numbers
+    num_candidates: int = 16  # the paper's batch
+    horizon: int = 8  # the paper's
+    lr: float = 0.005  # RMSProp, A.2.3
+    decay: float = 0.9
+
+
+@dataclass(frozen=True)
+class EvalConfig:
+    every_frames: int = 3_000  # habitual deterministic evaluation during training
+    episodes_during_training: int = 20
+    episodes: int = 50  # final comparison, habitual and goal-directed on the same seeds
+    seed: int = 10_000
+    random_baseline: bool = True
+
+
+@dataclass(frozen=True)
+class Config:
+    preset: str = "default"
+    seed: int = 0
+    num_threads: int = 1  # torch CPU threads
+    run_dir: str | None = None  # default: runs/point_mass/<preset>-seed<seed>
+    load: str | None = None  # a run directory whose trained agent to evaluate (no training)
+    progress: bool = True
+    env: EnvConfig = field(default_factory=EnvConfig)
+    model: ModelConfig = field(default_factory=ModelConfig)
+    optim: OptimConfig = field(default_factory=OptimConfig)
+    collector: CollectorConfig = field(default_factory=CollectorConfig)
+    replay: ReplayConfig = field(default_factory=ReplayConfig)
+    planner: PlannerConfig = field(default_factory=PlannerConfig)
+    eval: EvalConfig = field(default_factory=EvalConfig)
+
+
+PRESETS = {
+    "default": [],
+    # The whole pipeline in well under a minute on one CPU core.
+    "smoke": ["collector.total_frames=600", "collector.random_frames=300",
+              "eval.every_frames=300", "eval.episodes_during_training=2", "eval.episodes=4",
+              "planner.iterations=10", "model.hidden_size=32", "model.mlp_size=32",
+              "model.sac_hidden=(32,32)", "replay.max_episodes=100"],
+}
+
+
+def parse_config(argv: list[str]) -> Config:
+    presets = [a.split("=", 1)[1] for a in argv if a.startswith("preset=")]
+    preset = presets[-1] if presets else "default"
+    if preset not in PRESETS:
+        raise ConfigError(f"unknown preset {preset!r} (known: {sorted(PRESETS)})")
+    cfg = apply_overrides(Config(), PRESETS[preset] + list(argv))
+    if cfg.load:  # a loaded agent keeps its environment and model; the rest may change
+        saved = config_from_dict(Config, json.loads((Path(cfg.load) / "config.json").read_text()))
+        cfg = dataclasses.replace(cfg, env=saved.env, model=saved.model)
+    return cfg
+
+
+# --- builders ------------------------------------------------------------------------------
+def make_env(cfg: Config, seed: int, goal_observation: bool = False):
+    env = make_point_mass_env(goal_observation=goal_observation,
+                              **dataclasses.asdict(cfg.env))
+    env.append_transform(make_state_primer(cfg.model.hidden_size, 2))
+    env.set_seed(seed)
+    return env
+
+
+def make_agent(cfg: Config) -> HabitualAgent:
+    m, o = cfg.model, cfg.optim
+    world_model = VariationalRNN.for_vectors(2, z_dim=m.z_dim, hidden_size=m.hidden_size,
+                                             embed_size=m.embed_size, mlp_size=m.mlp_size)
+    agent = HabitualAgent(world_model, action_dim=2, action_high=cfg.env.max_step,
+                          gamma=o.gamma, hidden=m.sac_hidden, ou_theta=cfg.collector.ou_theta,
+                          kl_weight=m.kl_weight, tau=o.tau, init_alpha=o.init_alpha)
+    agent.sac.target_entropy = (o.target_entropy if o.target_entropy is not None
+                                else -2.0 * (1.0 - math.log(cfg.env.max_step)))
+    agent.loss.rl_weight = o.rl_weight
+    return agent
+
+
+def make_planner(cfg: Config, world_model) -> ActiveInferencePlanner:
+    p = cfg.planner
+    return ActiveInferencePlanner(world_model, horizon=p.horizon,
+                                  num_candidates=p.num_candidates, iterations=p.iterations,
+                                  lr=p.lr, decay=p.decay, goal_key="goal_observation")
+
+
+# --- the run -------------------------------------------------------------------------------
+def main(argv: list[str]) -> dict:
+    cfg = parse_config(argv)
+    run_dir = Path(cfg.run_dir or f"runs/point_mass/{cfg.preset}-seed{cfg.seed}")
+    run_dir.mkdir(parents=True, exist_ok=True)
+    (run_dir / "config.json").write_text(json.dumps(config_to_dict(cfg), indent=2))
+    torch.set_num_threads(cfg.num_threads)
+    torch.manual_seed(cfg.seed)
+    np.random.seed(cfg.seed)
+
+    agent = make_agent(cfg)
+    history: list[dict] = []
+    training = {}
+    if cfg.load:
+        agent.load_state_dict(torch.load(Path(cfg.load) / "agent.pt", weights_only=True))
+        training = json.loads((Path(cfg.load) / "report.json").read_text()).get("training", {})
+        print(f"loaded the agent of {cfg.load}")
+    else:
+        training = train(cfg, agent, history)
+        torch.save(agent.state_dict(), run_dir / "agent.pt")
+        (run_dir / "history.jsonl").write_text(
+            "".join(json.dumps(json_safe(r)) + "\n" for r in history))
+    agent.eval()
+    return evaluate(cfg, run_dir, agent, training)
+
+
+def train(cfg: Config, agent: HabitualAgent, history: list[dict]) -> dict:
+    c = cfg.collector
+    policy = agent.policy()
+    eval_env = make_env(cfg, cfg.eval.seed)
+    replay_buffer = make_sequence_replay_buffer(
+        replay_capacity(cfg.replay.max_episodes, cfg.env.max_steps), cfg.replay.num_slices,
+        cfg.replay.slice_len)
+    updater = JointUpdater(agent, replay_buffer, lr=cfg.optim.lr, alpha_lr=cfg.optim.alpha_lr,
+                           max_grad_norm=cfg.optim.max_grad_norm)
+    collector = Collector(functools.partial(make_env, cfg, cfg.seed + 1), policy,
+                          frames_per_batch=c.frames_per_batch, total_frames=c.total_frames,
+                          auto_register_policy_transforms=False)
+    bar = tqdm.tqdm(total=c.total_frames, unit="frame", disable=not cfg.progress,
+                    dynamic_ncols=True)
+    frames, recent, metrics = 0, [], {}
+    start = time.perf_counter()
+    for batch in collector:
+        batch = batch.reshape(-1)
+        replay_buffer.extend(batch.select(*REPLAY_KEYS))
+        frames += batch.numel()
+        bar.update(batch.numel())
+        done = batch["next", "done"].reshape(-1)
+        for t in done.nonzero().reshape(-1).tolist():
+            success = bool(batch["next", "terminated"][t])
+            recent = (recent + [success])[-50:]
+            history.append({"kind": "train", "frames": frames - batch.numel() + t + 1,
+                            "success": success,
+                            "length": int(batch["next", "step_count"][t])})
+        if frames - batch.numel() >= c.random_frames:  # this batch is past the random phase
+            for _ in range(batch.numel() // c.update_every):
+                metrics = updater.step()
+        bar.set_postfix(success=f"{np.mean(recent or [0]):.2f}", updates=updater.updates,
+                        alpha=f"{metrics.get('alpha', 1.0):.3f}")
+        if frames // cfg.eval.every_frames > (frames - batch.numel()) // cfg.eval.every_frames:
+            summary, _ = evaluate_policy(eval_env, policy, cfg.eval.episodes_during_training,
+                                         cfg.eval.seed)
+            history.append({"kind": "eval", "frames": frames, **summary,
+                            **{f"loss/{k}": v for k, v in metrics.items()}})
+            tqdm.tqdm.write(f"[{frames} frames] habitual eval success "
+                            f"{summary['success_rate']:.2f}, steps "
+                            f"{summary['steps_to_success']:.1f}, wrong goal first "
+                            f"{summary['wrong_goal_first_rate']:.2f}; train success "
+                            f"{np.mean(recent or [0]):.2f}, kl {metrics.get('kl', 0):.3f}, "
+                            f"nll/el {metrics.get('nll_per_element', 0):.3f}, alpha "
+                            f"{metrics.get('alpha', 1):.3f}, entropy "
+                            f"{metrics.get('entropy', 0):.2f}")
+    bar.close()
+    collector.shutdown()
+    eval_env.close()
+    return {"frames": frames, "updates": updater.updates,
+            "wall_seconds": time.perf_counter() - start}
+
+
+def evaluate(cfg: Config, run_dir: Path, agent: HabitualAgent, training: dict) -> dict:
+    env = make_env(cfg, cfg.eval.seed, goal_observation=True)
+    n, seed = cfg.eval.episodes, cfg.eval.seed + 1  # not the seeds evaluated during training
+    rows, report = {}, {"training": training, "planner": dataclasses.asdict(cfg.planner),
+                        "episodes": n}
+    if cfg.eval.random_baseline:
+        report["random"], _ = evaluate_policy(env, None, n, seed, deterministic=False)
+    report["habitual"], rows["habitual"] = evaluate_policy(env, agent.policy(), n, seed)
+    print("habitual:", json.dumps(json_safe(report["habitual"])))
+    planner = make_planner(cfg, agent.world_model)
+    t0 = time.perf_counter()
+    report["goal_directed"], rows["goal-directed"] = evaluate_policy(
+        env, agent.policy(planner), n, seed)
+    report["goal_directed_wall_seconds"] = time.perf_counter() - t0
+    print("goal-directed:", json.dumps(json_safe(report["goal_directed"])))
+    report["same_goals"] = [r.goal_index for r in rows["habitual"]] == \
+        [r.goal_index for r in rows["goal-directed"]]
+    (run_dir / "report.json").write_text(json.dumps(json_safe(
+        {**report, "records": {k: records_to_json(v) for k, v in rows.items()}}), indent=2))
+    plot_trajectories(unwrap_point_mass(env), rows, run_dir / "trajectories.png")
+    print(format_table(report))
+    print(f"report and figure in {run_dir}")
+    env.close()
+    return report
+
+
+def format_table(report: dict) -> str:
+    lines = [f"{'':14s} {'success':>8s} {'steps to goal':>16s} {'wrong first':>12s} "
+             f"{'s / step':>9s}"]
+    for name in ("random", "habitual", "goal_directed"):
+        s = report.get(name)
+        if s is None:
+            continue
+        lines.append(f"{name:14s} {s['success_rate']:8.2f} {s['steps_to_success']:9.2f} ± "
+                     f"{s['steps_to_success_sem']:4.2f} {s['wrong_goal_first_rate']:12.2f} "
+                     f"{s['seconds_per_step']:9.4f}")
+    return "\n".join(lines)
+
+
+def plot_trajectories(env, rows: dict, path, max_per_panel: int = 12):
+    """Top-down trajectories: one row per behaviour, one column per effective goal."""
+    fig, axes = plt.subplots(len(rows), env.n_goals, figsize=(3.4 * env.n_goals,
+                                                               3.4 * len(rows)), squeeze=False)
+    s = env.size
+    for i, (label, records) in enumerate(rows.items()):
+        for g in range(env.n_goals):
+            ax = axes[i, g]
+            ax.add_patch(plt.Rectangle((-s, -s), 2 * s, 2 * s, fill=False, lw=1.5))
+            ax.add_patch(plt.Rectangle((-env.start_size, -env.start_size), 2 * env.start_size,
+                                       2 * env.start_size, color="orange", alpha=0.4))
+            for k, centre in enumerate(env.goals):
+                ax.add_patch(plt.Circle(centre, env.goal_radius, color="green",
+                                        alpha=0.6 if k == g else 0.15))
+            chosen = [r for r in records if r.goal_index == g][:max_per_panel]
+            for k, r in enumerate(chosen):
+                xy = np.asarray(r.positions)
+                ax.plot(xy[:, 0], xy[:, 1], "-", lw=1.0, alpha=0.9,
+                        color=plt.cm.viridis(k / max(1, len(chosen) - 1)))
+                ax.plot(xy[0, 0], xy[0, 1], "o", ms=2.5, color="k")
+            all_g = [r for r in records if r.goal_index == g]
+            rate = np.mean([r.success for r in all_g]) if all_g else float("nan")
+            steps = [r.steps for r in all_g if r.success]
+            ax.set_title(f"{label}: goal {g} {tuple(env.goals[g].round(1).tolist())}\n"
+                         f"{len(all_g)} episodes, success {rate:.0%}, steps "
+                         f"{np.mean(steps) if steps else float('nan'):.1f}", fontsize=8)
+            ax.set_xlim(-s - 0.05, s + 0.05)
+            ax.set_ylim(-s - 0.05, s + 0.05)
+            ax.set_aspect("equal")
+            ax.set_xticks([])
+            ax.set_yticks([])
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
+
+
+if __name__ == "__main__":
+    try:
+        main(sys.argv[1:])
+    except ConfigError as err:
+        print(f"configuration error: {err}", file=sys.stderr)
+        sys.exit(2)
