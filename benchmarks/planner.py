@@ -10,11 +10,16 @@ Variants, all in this process with the same seeds and the same initial plans:
 - ``planner+compile``: the same with ``compile=True`` (skipped, with the reason, where
   ``torch.compile`` fails).
 
-Before any timing, ``naive`` and ``planner`` plan from the same state and the check that they
-choose the same ``z_t`` (within ``--tolerance``) must pass. Then, for 1, 8 and 32 envs planned
-at once (``--envs``), each variant's planning call is timed (best of ``--repeats``), and the
-FLOPs of one iteration (forward and backward, ``torch.utils.flop_counter``) give the achieved
-GFLOP/s beside this machine's measured float32 matmul peak.
+Before any timing, ``naive`` and ``planner`` plan for two envs from the same state and initial
+plans, and must choose the same ``z_t`` within ``--tolerance``. The check runs in float64: in
+float32 the batched decoder sums in another order than the per-step one, and RMSProp's
+nearly sign-like steps let such rounding differences grow over the iterations (about 1e-7 after
+30 iterations, 4e-5 after 200), so the float32 difference is printed beside it. Then, for 1, 8
+and 32 envs planned at once (``--envs``), each variant's planning call is timed (best of
+``--repeats``, the variants interleaved), and the FLOPs of one iteration (the free energy and
+its gradient, ``torch.utils.flop_counter``) give the achieved GFLOP/s beside this machine's
+measured float32 matmul peak. The naive baseline plans the candidates of all envs together at
+each step (a decoder batch of ``16 * envs``), the reading most favourable to it.
 
     python benchmarks/planner.py                      # the paper's 1000 iterations (slow)
     python benchmarks/planner.py --iterations 20      # quick; the ratios keep their meaning
@@ -30,11 +35,14 @@ is timed (the cost does not depend on the weights).
 from __future__ import annotations
 
 import argparse
+import copy
+import functools
 import json
 import math
 import os
 import platform
 import time
+import warnings
 
 import torch
 from tensordict import TensorDict
@@ -112,7 +120,8 @@ def load_world_model(checkpoint: str | None) -> VariationalRNN:
     z_dim = state["rnn.cell.weight_ih"].shape[1]
     hidden = state["rnn.cell.weight_hh"].shape[1]
     embed = state["encoder.fc.weight"].shape[0]
-    model = VariationalRNN.for_pixels((channels, 16, 16), z_dim=z_dim, hidden_size=hidden,
+    side = 4 * math.isqrt(state["encoder.fc.weight"].shape[1] // 64)  # two stride-2 convs
+    model = VariationalRNN.for_pixels((channels, side, side), z_dim=z_dim, hidden_size=hidden,
                                       embed_size=embed)
     model.load_state_dict(state)
     return model
@@ -134,14 +143,14 @@ def make_inputs(world_model, n_env, seed):
 
 def run_naive(world_model, planner, td, seed, iterations):
     """The baseline from the planner's own initial draws (same seed, same order)."""
+    dtype = next(world_model.parameters()).dtype
     torch.manual_seed(seed)
-    theta = planner._random_plan((td.batch_size[0], planner.num_candidates), "cpu",
-                                 torch.float32)
+    theta = planner._random_plan((td.batch_size[0], planner.num_candidates), "cpu", dtype)
     a_mu, a_sigma, a_c = planner.objective.split(theta)
-    obs = td["observation"].float() / 255
-    goal = td["goal_observation"].float() / 255
-    return naive_plan(world_model, td["h"], td["c"], obs, goal, a_mu, a_sigma, a_c,
-                      iterations, planner.lr, planner.decay, planner.keep_fraction)
+    obs = td["observation"].to(dtype) / 255
+    goal = td["goal_observation"].to(dtype) / 255
+    return naive_plan(world_model, td["h"].to(dtype), td["c"].to(dtype), obs, goal, a_mu,
+                      a_sigma, a_c, iterations, planner.lr, planner.decay, planner.keep_fraction)
 
 
 def run_planner(planner, td, seed):
@@ -225,79 +234,96 @@ def main(argv=None):
           f"{world_model.hidden_size}; {args.candidates} candidates, horizon {args.horizon}, "
           f"{args.iterations} iterations per env step")
 
-    def make_planner(compile_):
-        return ActiveInferencePlanner(world_model, horizon=args.horizon,
+    def make_planner(compile_, model=world_model):
+        return ActiveInferencePlanner(model, horizon=args.horizon,
                                       num_candidates=args.candidates,
                                       iterations=args.iterations, compile=compile_,
                                       write_predictions=False)
 
     planner = make_planner(False)
-    # correctness first: same state, same initial plans, same chosen z_t
+    # Correctness first: same state, same initial plans, same chosen z_t. In float64 the
+    # variants must agree to rounding; in float32, rounding differences (the batched decoder,
+    # and compiled kernels, sum in another order) grow over the iterations, as RMSProp takes
+    # nearly full steps along directions of near-zero gradient, so those are only reported.
     td = make_inputs(world_model, 2, args.seed)
-    z_naive = run_naive(world_model, planner, td, args.seed, args.iterations)
-    z_planner = run_planner(planner, td, args.seed)
-    err = (z_naive - z_planner).abs().max().item()
-    print(f"check: max |z_naive - z_planner| = {err:.2e} (tolerance {args.tolerance:g})")
+    model64 = copy.deepcopy(world_model).double()
+    z64 = run_naive(model64, make_planner(False, model64), td, args.seed, args.iterations)
+    err = (z64 - run_planner(make_planner(False, model64), td, args.seed)).abs().max().item()
+    print(f"check (float64): max |z_naive - z_planner| = {err:.2e} over 2 envs (tolerance "
+          f"{args.tolerance:g})")
     if not err <= args.tolerance:
         raise SystemExit("the planner and the naive reference chose different plans")
+    z_naive = run_naive(world_model, planner, td, args.seed, args.iterations)
+    err32 = (z_naive - run_planner(planner, td, args.seed)).abs().max().item()
+    print(f"float32: max |z_naive - z_planner| = {err32:.2e}")
     grads = [n for n, p in world_model.named_parameters() if p.grad is not None]
     if grads:
         raise SystemExit(f"planning left .grad on {grads[:3]}")
 
     variants = {"naive": None, "planner": planner}
+    compile_err = compile_err32 = None
     if not args.no_compile:
-        compiled = make_planner(True)
+        compiled64 = make_planner(True, model64)
         t0 = time.perf_counter()
-        import warnings
-
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always")
-            run_planner(compiled, make_inputs(world_model, args.envs[0], args.seed), args.seed)
-        if compiled.compile:
-            print(f"planner+compile: first call (compilation) {time.perf_counter() - t0:.1f} s")
-            variants["planner+compile"] = compiled
+            z_compiled = run_planner(compiled64, td, args.seed)
+        if compiled64.compile:
+            compile_err = (z64 - z_compiled).abs().max().item()
+            print(f"planner+compile: first call (with compilation) "
+                  f"{time.perf_counter() - t0:.1f} s")
+            print(f"check (float64): max |z_naive - z_compiled| = {compile_err:.2e}")
+            compiled = make_planner(True)
+            compile_err32 = (z_naive - run_planner(compiled, td, args.seed)).abs().max().item()
+            print(f"float32: max |z_naive - z_compiled| = {compile_err32:.2e}")
+            if compile_err <= args.tolerance:
+                variants["planner+compile"] = compiled
+            else:
+                print("planner+compile not timed: it chose another plan")
         else:
             print(f"planner+compile skipped: {caught[-1].message if caught else 'failed'}")
 
     rows = []
     for n_env in args.envs:
         td = make_inputs(world_model, n_env, args.seed)
-        base = None
+        flops = iteration_flops(planner, td)
+        calls = {}
         for name, variant in variants.items():
             if name == "naive":
-                if n_env > args.skip_naive_above:
-                    continue
-                fn = lambda: run_naive(world_model, planner, td, args.seed,  # noqa: E731
-                                       args.iterations)
+                if n_env <= args.skip_naive_above:
+                    calls[name] = functools.partial(run_naive, world_model, planner, td,
+                                                    args.seed, args.iterations)
             else:
-                run_planner(variant, td, args.seed)  # warm (and, compiled, specialise)
-                fn = lambda v=variant: run_planner(v, td, args.seed)  # noqa: E731
-            seconds = best_time(fn, args.repeats)
-            base = seconds if name == "naive" else base
-            flops = iteration_flops(planner, td) if name != "naive" else None
+                calls[name] = functools.partial(run_planner, variant, td, args.seed)
+                calls[name]()  # warm up (the compiled variant specialises to this shape)
+        best = dict.fromkeys(calls, math.inf)
+        for _ in range(args.repeats):  # interleaved, so that load changes hit all variants
+            for name, call in calls.items():
+                t0 = time.perf_counter()
+                call()
+                best[name] = min(best[name], time.perf_counter() - t0)
+        for name, seconds in best.items():
             ms_iter = 1e3 * seconds / args.iterations
             rows.append({
                 "variant": name, "envs": n_env, "ms_per_iteration": ms_iter,
-                "s_per_env_step": seconds, "speedup_vs_naive": None if base is None
-                else base / seconds, "env_steps_per_s": n_env / seconds,
-                "gflop_per_iteration": None if flops is None else flops / 1e9,
-                "gflops": None if flops is None else flops / 1e6 / ms_iter,
+                "s_per_call": seconds,
+                "speedup_vs_naive": best["naive"] / seconds if "naive" in best else None,
+                "env_steps_per_s": n_env / seconds, "gflop_per_iteration": flops / 1e9,
+                "gflops": flops / 1e6 / ms_iter,
             })
 
-    header = (f"{'variant':<16}{'envs':>5}{'ms/iter':>10}{'s/step':>9}{'speedup':>9}"
-              f"{'steps/s':>9}{'GFLOP/it':>10}{'GFLOP/s':>9}")
+    header = (f"{'variant':<16}{'envs':>5}{'ms/iter':>10}{'s/call':>9}{'speedup':>9}"
+              f"{'env-steps/s':>13}{'GFLOP/it':>10}{'GFLOP/s':>9}")
     print(header)
     print("-" * len(header))
     for r in rows:
-        def fmt(v, spec):
-            return format(v, spec) if v is not None else "-".rjust(int(spec.split(".")[0]))
-
+        speedup = "-" if r["speedup_vs_naive"] is None else f"{r['speedup_vs_naive']:.2f}"
         print(f"{r['variant']:<16}{r['envs']:>5}{r['ms_per_iteration']:>10.2f}"
-              f"{r['s_per_env_step']:>9.3f}{fmt(r['speedup_vs_naive'], '9.2f')}"
-              f"{r['env_steps_per_s']:>9.3f}{fmt(r['gflop_per_iteration'], '10.3f')}"
-              f"{fmt(r['gflops'], '9.1f')}")
-    print(f"(s/step and steps/s at {args.iterations} iterations per env step; the paper's "
-          f"1000 take {1000 / args.iterations:g}x as long)")
+              f"{r['s_per_call']:>9.3f}{speedup:>9}{r['env_steps_per_s']:>13.3f}"
+              f"{r['gflop_per_iteration']:>10.3f}{r['gflops']:>9.1f}")
+    print(f"(one call plans one env step for all its envs, at {args.iterations} iterations; "
+          f"the paper's 1000 take {1000 / args.iterations:g}x as long. GFLOP/it counts the "
+          f"free energy and its gradient, the same computation in every variant.)")
 
     if args.profile:
         from torch.profiler import ProfilerActivity, profile
@@ -306,11 +332,23 @@ def main(argv=None):
         run_planner(planner, td, args.seed)
         with profile(activities=[ProfilerActivity.CPU]) as prof:
             run_planner(planner, td, args.seed)
-        print(prof.key_averages().table(sort_by="self_cpu_time_total", row_limit=25))
+        events = prof.key_averages()
+        total = sum(e.self_cpu_time_total for e in events)
+        print(f"profile of one eager planning call, {args.envs[0]} env(s), "
+              f"{args.iterations} iterations: where the time goes")
+        for e in sorted((e for e in events if e.key.startswith(("plan_free_energy/",
+                                                                 "ActiveInferencePlanner/"))),
+                        key=lambda e: -e.cpu_time_total):
+            print(f"  {e.key:<36}{e.cpu_time_total / 1e3:>10.1f} ms "
+                  f"{100 * e.cpu_time_total / total:>6.1f} %")
+        print(events.table(sort_by="self_cpu_time_total", row_limit=20))
 
     if args.json:
         with open(args.json, "w") as f:
-            json.dump({"hardware": hw, "matmul_peak_gflops": peak, "check_max_abs_error": err,
+            json.dump({"hardware": hw, "matmul_peak_gflops": peak,
+                       "check_float64_max_abs_error": err, "float32_max_abs_error": err32,
+                       "compiled_float64_max_abs_error": compile_err,
+                       "compiled_float32_max_abs_error": compile_err32,
                        "iterations": args.iterations, "candidates": args.candidates,
                        "horizon": args.horizon, "rows": rows}, f, indent=2)
 

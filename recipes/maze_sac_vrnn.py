@@ -236,7 +236,8 @@ def train(cfg, run_dir, collector, updater, policy, eval_env, replay_buffer, che
         batch = batch.reshape(-1)
         traj = batch.get(("collector", "traj_ids")) + counters["traj_offset"]
         batch.set(("collector", "traj_ids"), traj)
-        replay_buffer.extend(batch.select(*REPLAY_KEYS))
+        # goal_index too, so goal frames can be drawn from the buffer (goal_from_replay)
+        replay_buffer.extend(batch.select(*REPLAY_KEYS, "goal_index"))
         counters["frames"] += batch.numel()
         bar.update(batch.numel())
         # Episode statistics, in time order (one env).

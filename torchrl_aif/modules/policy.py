@@ -153,7 +153,8 @@ def make_state_primer(hidden_size: int, action_dim: int, state_keys=("h", "c"),
     """Primer for the carried keys (zeros at reset), to append to the env with ``InitTracker``."""
     specs = {k: Unbounded(shape=(hidden_size,)) for k in state_keys}
     specs[noise_key] = Unbounded(shape=(action_dim,))
-    return TensorDictPrimer(specs, default_value=0.0)
+    # expand_specs: the primer also fits a batched env (SerialEnv/ParallelEnv) it is appended to
+    return TensorDictPrimer(specs, default_value=0.0, expand_specs=True)
 
 
 class ActingPolicy(TensorDictSequential):

@@ -19,6 +19,7 @@ from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 from tensordict.utils import NestedKey
 from torch import nn
+from torch.profiler import record_function
 
 from torchrl_aif.modules.world_model import VariationalRNN, observation_to_float
 from torchrl_aif.planners.objective import (
@@ -62,6 +63,7 @@ class LatentPlannerBase(TensorDictModuleBase):
         predictions_key: NestedKey = "plan_predictions",
         iterations_key: NestedKey = "plan_iterations",
         write_predictions: bool = True,
+        max_decoder_rows: int | None = 512,
     ):
         super().__init__()
         if int(horizon) != horizon or horizon < 1:
@@ -75,8 +77,8 @@ class LatentPlannerBase(TensorDictModuleBase):
         self.keep_fraction = float(keep_fraction)
         self.obs_shape = tuple(world_model.obs_shape)
         if goal is not None:
-            goal = torch.as_tensor(goal)
-            self._check_goal(goal, None, ())
+            goal = torch.as_tensor(goal)  # [*obs] or [*batch, *obs]; checked again per call
+            self._check_goal(goal, None, tuple(goal.shape[: goal.ndim - len(self.obs_shape)]))
         self.register_buffer("goal", goal)
         self.observation_key, self.goal_key = observation_key, goal_key
         self.state_keys, self.belief_keys = tuple(state_keys), tuple(belief_keys)
@@ -85,6 +87,9 @@ class LatentPlannerBase(TensorDictModuleBase):
         self.goal_weights_key, self.expected_steps_key = goal_weights_key, expected_steps_key
         self.predictions_key, self.iterations_key = predictions_key, iterations_key
         self.write_predictions = bool(write_predictions)
+        if max_decoder_rows is not None and max_decoder_rows < 1:
+            raise ValueError(f"max_decoder_rows must be >= 1 or None, got {max_decoder_rows}")
+        self.max_decoder_rows = max_decoder_rows
         self.in_keys = [observation_key, *self.state_keys, is_init_key]
         if goal is None:
             self.in_keys.append(goal_key)
@@ -98,7 +103,7 @@ class LatentPlannerBase(TensorDictModuleBase):
         if not isinstance(goal, torch.Tensor):
             raise ValueError(f"the goal must be a tensor of shape {self.obs_shape}, got "
                              f"{type(goal).__name__}")
-        allowed = (self.obs_shape, (*batch_shape, *self.obs_shape))
+        allowed = ((*batch_shape, *self.obs_shape), self.obs_shape)
         if tuple(goal.shape) not in allowed:
             shapes = " or ".join(str(s) for s in dict.fromkeys(allowed))
             raise ValueError(f"the goal observation must have shape {shapes}, got "
@@ -121,8 +126,8 @@ class LatentPlannerBase(TensorDictModuleBase):
             if goal is None:
                 raise KeyError(
                     f"{type(self).__name__} reads the goal observation from key "
-                    f"{self.goal_key!r}, which the tensordict lacks (make the env write it, "
-                    f"e.g. make_maze_env(goal_observation=True), or pass a fixed goal=)")
+                    f"{self.goal_key!r}, which the tensordict lacks (have the env or a "
+                    f"transform write it, or pass a fixed goal=)")
         self._check_goal(goal, observation, batch_shape)
         goal = observation_to_float(goal)
         return goal.expand(*batch_shape, *self.obs_shape)
@@ -140,19 +145,21 @@ class LatentPlannerBase(TensorDictModuleBase):
             raise ValueError(f"the observation must have shape {(*batch_shape, *self.obs_shape)}"
                              f", got {tuple(observation.shape)}")
         goal = self._read_goal(tensordict, observation)
-        h = tensordict.get(self.state_keys[0]).reshape(n_env, -1)
-        c = tensordict.get(self.state_keys[1]).reshape(n_env, -1)
+        dtype = next(self.world_model.parameters()).dtype  # plan in the model's precision
+        h = tensordict.get(self.state_keys[0]).reshape(n_env, -1).to(dtype)
+        c = tensordict.get(self.state_keys[1]).reshape(n_env, -1).to(dtype)
         is_init = tensordict.get(self.is_init_key, None)
         is_init = (torch.zeros(n_env, dtype=torch.bool, device=h.device) if is_init is None
                    else is_init.reshape(n_env, -1).any(-1))
         keep = (~is_init).unsqueeze(-1).to(h.dtype)  # the carried state restarts each episode
         h, c = (h * keep).detach(), (c * keep).detach()
-        targets = plan_targets(observation_to_float(observation).reshape(n_env, *self.obs_shape),
-                               goal.reshape(n_env, *self.obs_shape), self.horizon)
+        targets = plan_targets(
+            observation_to_float(observation).reshape(n_env, *self.obs_shape).to(dtype),
+            goal.reshape(n_env, *self.obs_shape).to(dtype), self.horizon)
         z, scale, goal_logits, iterations = self._candidates(h, c, targets, is_init)
         with torch.no_grad():
             fe = plan_free_energy(self.world_model, h, c, targets, z, scale, goal_logits,
-                                  return_details=True)
+                                  return_details=True, max_rows=self.max_decoder_rows)
             index = select_plan(fe.total, fe.goal_weights, self.keep_fraction)
             self._write(tensordict, batch_shape, z, fe, index, iterations)
         return tensordict
@@ -182,10 +189,10 @@ class _PlanObjective(nn.Module):
     """``theta -> F`` for flat plan tensors; a module so that the frozen weights can be passed
     in detached with ``torch.func.functional_call`` (no weight gradients are built)."""
 
-    def __init__(self, world_model, horizon, z_dim):
+    def __init__(self, world_model, horizon, z_dim, max_rows):
         super().__init__()
         self.world_model = world_model
-        self.horizon, self.z_dim = horizon, z_dim
+        self.horizon, self.z_dim, self.max_rows = horizon, z_dim, max_rows
 
     def split(self, theta):
         steps, zd = self.horizon + 1, self.z_dim
@@ -197,7 +204,11 @@ class _PlanObjective(nn.Module):
     def forward(self, theta, h, c, targets):
         a_mu, a_sigma, a_c = self.split(theta)
         return plan_free_energy(self.world_model, h, c, targets, torch.tanh(a_mu),
-                                F.softplus(a_sigma), a_c).total
+                                F.softplus(a_sigma), a_c, max_rows=self.max_rows).total
+
+
+def _functional_objective(module, params, theta, h, c, targets):
+    return torch.func.functional_call(module, params, (theta, h, c, targets))
 
 
 class ActiveInferencePlanner(LatentPlannerBase):
@@ -225,11 +236,14 @@ class ActiveInferencePlanner(LatentPlannerBase):
     :func:`~torchrl_aif.modules.make_acting_policy` it sits after the prior step, and the
     actor then acts from ``h_t = LSTM(z_t, h_{t-1})``.
 
-    The weights stay frozen: the objective runs with detached copies of the parameters under a
-    local ``torch.enable_grad()`` (collectors run under ``no_grad``), and gradients are taken
-    with ``torch.autograd.grad`` w.r.t. the plan only, so no ``.grad`` is ever left on the
-    model. The decoder and the likelihood run once per iteration on all ``N + 1`` steps of all
-    plans of all envs; only the LSTM recursion loops over steps.
+    The weights stay frozen: the objective runs with detached views of the parameters
+    (``torch.func.functional_call``) under a local ``torch.enable_grad()`` (collectors run under
+    ``no_grad``), and gradients are taken with ``torch.autograd.grad`` w.r.t. the plan only, so
+    no weight gradient is computed and no ``.grad`` is ever left on the model. The decoder and
+    the likelihood run once per iteration on all ``N + 1`` steps of all plans of all envs; only
+    the LSTM recursion loops over steps. The cost of an env step is ``iterations`` forward and
+    backward passes of the decoder on ``(N + 1) * num_candidates`` rows per env (about 0.95
+    GFLOP per iteration and env for the maze model; ``benchmarks/planner.py``).
 
     Initialisation: ``A^mu ~ N(0, init_mu_std^2)`` (with 1, ``tanh`` spreads the candidates
     over most of the latent box [-1, 1], where the prior means live; the candidates differ in
@@ -263,7 +277,9 @@ class ActiveInferencePlanner(LatentPlannerBase):
         early_stop_window (int, optional): Default: 50.
         early_stop_rtol (float, optional): Default: 1e-3.
         compile (bool, optional): run the objective through ``torch.compile`` (falls back to
-            eager, with a warning, where compilation fails). Default: ``False``.
+            eager, with a warning, where compilation fails). The first call for each number of
+            envs compiles (tens of seconds on a small CPU); the same plan up to rounding.
+            Default: ``False``.
         goal (torch.Tensor, optional): a fixed goal observation ``[*obs]`` or ``[*batch,
             *obs]`` to use instead of reading ``goal_key``. Default: ``None``.
         observation_key (NestedKey, optional): ``x_t``. Default: ``"observation"``.
@@ -288,6 +304,11 @@ class ActiveInferencePlanner(LatentPlannerBase):
         iterations_key (NestedKey, optional): iterations actually run. Default:
             ``"plan_iterations"``.
         write_predictions (bool, optional): write ``predictions_key``. Default: ``True``.
+        max_decoder_rows (int, optional): most states (plans times steps) per decoder call;
+            with many envs, calls on a few hundred frames stay in the CPU caches and beat one
+            call on thousands (measured: 4608 states in one call took twice as long as in
+            calls of 288-576). ``None``: one call. Default: 512 (one env's 16 x 9 states in
+            one call).
 
     Examples:
         >>> import torch
@@ -295,16 +316,17 @@ class ActiveInferencePlanner(LatentPlannerBase):
         >>> from torchrl_aif.modules import VariationalRNN
         >>> wm = VariationalRNN.for_pixels(z_dim=4, hidden_size=32, embed_size=32)
         >>> planner = ActiveInferencePlanner(wm, iterations=5)
+        >>> obs_shape = wm.obs_shape  # (C, 16, 16)
         >>> td = TensorDict({
-        ...     "observation": torch.zeros(2, 12, 16, 16, dtype=torch.uint8),
-        ...     "goal_observation": torch.full((2, 12, 16, 16), 255, dtype=torch.uint8),
+        ...     "observation": torch.zeros(2, *obs_shape, dtype=torch.uint8),
+        ...     "goal_observation": torch.full((2, *obs_shape), 255, dtype=torch.uint8),
         ...     "h": torch.zeros(2, 32), "c": torch.zeros(2, 32),
         ...     "is_init": torch.ones(2, 1, dtype=torch.bool)}, [2])
         >>> td = planner(td)
         >>> td["z"].shape, td["belief_h"].shape, td["plan_goal_weights"].shape
         (torch.Size([2, 4]), torch.Size([2, 32]), torch.Size([2, 8]))
-        >>> td["plan_predictions"].shape
-        torch.Size([2, 8, 12, 16, 16])
+        >>> td["plan_predictions"].shape == (2, 8, *obs_shape)
+        True
     """
 
     def __init__(
@@ -340,7 +362,9 @@ class ActiveInferencePlanner(LatentPlannerBase):
         self.init_sigma_std = float(init_sigma_std)
         self.warm_start, self.early_stop = bool(warm_start), bool(early_stop)
         self.early_stop_window, self.early_stop_rtol = int(early_stop_window), early_stop_rtol
-        self.objective = _PlanObjective(world_model, self.horizon, world_model.z_dim)
+        # not a registered submodule: the world model's weights appear once in state_dict()
+        self.__dict__["objective"] = _PlanObjective(world_model, self.horizon,
+                                                    world_model.z_dim, self.max_decoder_rows)
         self.compile = bool(compile)
         self._compiled = None
         self._previous_plan: torch.Tensor | None = None
@@ -373,28 +397,31 @@ class ActiveInferencePlanner(LatentPlannerBase):
         return torch.where(is_init.view(-1, 1, 1), theta, shifted)
 
     def _objective_fn(self):
+        """``theta -> F`` with the current weights, detached (no weight gradients exist)."""
+        module = self.objective
         params = {f"world_model.{name}": p.detach()
-                  for name, p in self.objective.world_model.named_parameters()}
+                  for name, p in module.world_model.named_parameters()}
         params.update({f"world_model.{name}": b
-                       for name, b in self.objective.world_model.named_buffers()})
+                       for name, b in module.world_model.named_buffers()})
 
-        def objective(theta, h, c, targets):
-            return torch.func.functional_call(self.objective, params, (theta, h, c, targets))
+        def eager(theta, h, c, targets):
+            return _functional_objective(module, params, theta, h, c, targets)
 
         if not self.compile:
-            return objective
+            return eager
         if self._compiled is None:
-            self._compiled = torch.compile(objective, dynamic=False)
+            self._compiled = torch.compile(_functional_objective, dynamic=False)
         compiled = self._compiled
 
         def guarded(theta, h, c, targets):
-            try:
-                return compiled(theta, h, c, targets)
-            except Exception as err:  # no compiler or an unsupported backend: run eagerly
-                warnings.warn(f"torch.compile failed ({type(err).__name__}: {err}); "
-                              "planning eagerly", stacklevel=2)
-                self.compile = False
-                return objective(theta, h, c, targets)
+            if self.compile:
+                try:
+                    return compiled(module, params, theta, h, c, targets)
+                except Exception as err:  # no compiler or an unsupported backend: run eagerly
+                    warnings.warn(f"torch.compile failed ({type(err).__name__}: {err}); "
+                                  "planning eagerly", stacklevel=2)
+                    self.compile = False
+            return eager(theta, h, c, targets)
 
         return guarded
 
@@ -407,8 +434,10 @@ class ActiveInferencePlanner(LatentPlannerBase):
         with torch.enable_grad():
             for iterations in range(1, self.iterations + 1):  # noqa: B007
                 free_energy = objective(theta, h, c, targets)
-                (grad,) = torch.autograd.grad(free_energy.sum(), theta)
-                with torch.no_grad():  # torch.optim.RMSprop's update, on the plan only
+                with record_function("ActiveInferencePlanner/backward"):
+                    (grad,) = torch.autograd.grad(free_energy.sum(), theta)
+                with torch.no_grad(), record_function("ActiveInferencePlanner/rmsprop"):
+                    # torch.optim.RMSprop's update, on the plan only
                     square_avg.mul_(self.decay).addcmul_(grad, grad, value=1 - self.decay)
                     theta.addcdiv_(grad, square_avg.sqrt().add_(self.eps), value=-self.lr)
                 if self.early_stop and self._converged(free_energy, best_history, iterations):

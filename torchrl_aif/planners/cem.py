@@ -44,7 +44,8 @@ class CEMLatentPlanner(LatentPlannerBase):
         early_stop (bool, optional): Default: ``True``.
         keep_fraction (float, optional): as in ``ActiveInferencePlanner``. Default: 0.5.
         **keys: ``goal``, ``observation_key``, ``goal_key``, ``state_keys``, ``belief_keys``,
-            ``z_key``, ``is_init_key``, the diagnostic keys and ``write_predictions``, as in
+            ``z_key``, ``is_init_key``, the diagnostic keys, ``write_predictions`` and
+            ``max_decoder_rows``, as in
             :class:`~torchrl_aif.planners.ActiveInferencePlanner`; ``plan_iterations``
             counts generations.
 
@@ -110,7 +111,7 @@ class CEMLatentPlanner(LatentPlannerBase):
             a_c = mean_c + std_c * torch.randn(n_env, self.population, self.horizon,
                                                dtype=h.dtype, device=h.device)
             fe = plan_free_energy(self.world_model, h, c, targets, torch.tanh(u), None,
-                                  a_c).total
+                                  a_c, max_rows=self.max_decoder_rows).total
             elite = fe.topk(self.num_elites, -1, largest=False).indices
             u = u.gather(1, elite[..., None, None].expand(-1, -1, steps, zd))
             a_c = a_c.gather(1, elite[..., None].expand(-1, -1, self.horizon))

@@ -10,18 +10,20 @@ postdicted previous latent, then ``N`` future ones), their posterior scales and 
         + sum_{tau=0}^{N-1} [ KL(q(z_{t+tau}) || p(z_{t+tau} | h_{t+tau-1}))
                               - c_tau log p(x_goal | dec(h_{t+tau})) ].
 
-The decoder and its likelihood run once per evaluation on all ``N + 1`` states of all plans;
-only the LSTM recursion loops over steps. The likelihood is the decoder's ``log_prob``, so the
-objective serves any env whose world model is built from
+The decoder and its likelihood run batched over the ``N + 1`` states of all plans (in calls of
+at most ``max_rows`` states); only the LSTM recursion loops over steps. The likelihood is the
+decoder's ``log_prob``, so the objective serves any env whose world model is built from
 :class:`~torchrl_aif.modules.VariationalRNN`'s parts.
 """
 
 from __future__ import annotations
 
+import contextlib
 import math
 from dataclasses import dataclass
 
 import torch
+from torch.profiler import record_function
 
 from torchrl_aif.modules.world_model import VariationalRNN, gaussian_kl
 
@@ -32,6 +34,11 @@ __all__ = [
     "plan_targets",
     "select_plan",
 ]
+
+
+def _section(name: str):
+    """A profiler label for eager runs (``torch.compile`` ignores them; skip them there)."""
+    return contextlib.nullcontext() if torch.compiler.is_compiling() else record_function(name)
 
 
 @dataclass
@@ -73,6 +80,7 @@ def plan_free_energy(
     scale: torch.Tensor | None,
     goal_logits: torch.Tensor,
     return_details: bool = False,
+    max_rows: int | None = None,
 ) -> PlanFreeEnergy:
     """Eq. (6) for plans ``z [E, K, N + 1, z_dim]`` from carried states ``h, c [E, H]``.
 
@@ -86,24 +94,29 @@ def plan_free_energy(
             (the scales enter Eq. (6) only through the KLs, so this is the minimum over them).
         goal_logits: ``A^c``, ``[E, K, N]``; ``c = softmax(A^c)``.
         return_details: also return the belief ``h_{t-1}`` and the future decoder outputs.
+        max_rows: most states (plans times steps) per decoder call; ``None``: all in one.
+            On a CPU, one call on thousands of frames runs out of cache and is slower than
+            a few calls on hundreds (``benchmarks/planner.py``).
     """
     steps = z.shape[-2]
     h0 = h.unsqueeze(1).expand(*z.shape[:2], h.shape[-1])
     h_t, c_t = h0, c.unsqueeze(1).expand_as(h0)
     states, cells = [], []
-    for k in range(steps):  # the recursion is sequential; everything else is batched
-        h_t, c_t = world_model.rnn(z[..., k, :], h_t, c_t)
-        states.append(h_t)
-        cells.append(c_t)
-    h_seq = torch.stack(states, -2)  # h_{t-1}, h_t, ..., h_{t+N-1}
-    prior_loc, prior_scale = world_model.prior(torch.cat([h0.unsqueeze(-2), h_seq[..., :-1, :]],
-                                                         -2))
-    if scale is None:
-        kl = 0.5 * ((z - prior_loc) / prior_scale).pow(2).sum(-1)
-    else:
-        kl = gaussian_kl(z, scale, prior_loc, prior_scale)
-    params = world_model.decoder(h_seq)  # one call: all steps and plans
-    log_lik = world_model.decoder.log_prob(params, targets)  # [E, K, N + 1]
+    with _section("plan_free_energy/lstm"):
+        for k in range(steps):  # the recursion is sequential; everything else is batched
+            h_t, c_t = world_model.rnn(z[..., k, :], h_t, c_t)
+            states.append(h_t)
+            cells.append(c_t)
+        h_seq = torch.stack(states, -2)  # h_{t-1}, h_t, ..., h_{t+N-1}
+    with _section("plan_free_energy/prior_kl"):
+        prior_loc, prior_scale = world_model.prior(
+            torch.cat([h0.unsqueeze(-2), h_seq[..., :-1, :]], -2))
+        if scale is None:
+            kl = 0.5 * ((z - prior_loc) / prior_scale).pow(2).sum(-1)
+        else:
+            kl = gaussian_kl(z, scale, prior_loc, prior_scale)
+    log_lik, params = _decoder_log_lik(world_model.decoder, h_seq, targets, max_rows,
+                                       return_details)  # [E, K, N + 1]
     weights = torch.softmax(goal_logits, -1)
     goal_nll = -(weights * log_lik[..., 1:]).sum(-1)
     observation_nll = -log_lik[..., 0]
@@ -113,6 +126,33 @@ def plan_free_energy(
         out.belief = (states[0], cells[0])
         out.decoder_params = params[:, :, 1:]
     return out
+
+
+def _decoder_log_lik(decoder, h_seq, targets, max_rows, keep_params):
+    """``log p(target | dec(h))`` for ``h_seq [E, K, T, H]``, in calls of at most ``max_rows``
+    states (whole envs or whole candidates, so that the targets broadcast without copies)."""
+    n_env, k, steps = h_seq.shape[:3]
+    if max_rows is None or n_env * k * steps <= max_rows:
+        with _section("plan_free_energy/decoder"):
+            params = decoder(h_seq)
+        with _section("plan_free_energy/likelihood"):
+            return decoder.log_prob(params, targets), params if keep_params else None
+    k_step = min(k, max(1, max_rows // steps))
+    e_step = max(1, max_rows // (k_step * steps))
+    log_lik, kept = [], []
+    for e0 in range(0, n_env, e_step):
+        row, kept_row = [], []
+        for k0 in range(0, k, k_step):
+            with _section("plan_free_energy/decoder"):
+                params = decoder(h_seq[e0:e0 + e_step, k0:k0 + k_step])
+            with _section("plan_free_energy/likelihood"):
+                row.append(decoder.log_prob(params, targets[e0:e0 + e_step]))
+            if keep_params:
+                kept_row.append(params)
+        log_lik.append(torch.cat(row, 1))
+        if keep_params:
+            kept.append(torch.cat(kept_row, 1))
+    return torch.cat(log_lik, 0), torch.cat(kept, 0) if keep_params else None
 
 
 def expected_steps(goal_weights: torch.Tensor) -> torch.Tensor:

@@ -1,0 +1,410 @@
+import math
+
+import pytest
+import torch
+from tensordict import TensorDict
+from torchrl.collectors import Collector
+from torchrl.envs import SerialEnv
+
+from torchrl_aif.modules import (
+    BernoulliDecoder,
+    ConvEncoder,
+    TanhGaussianActorHead,
+    VariationalRNN,
+    gaussian_kl,
+    make_acting_policy,
+    make_state_primer,
+)
+from torchrl_aif.planners import (
+    ActiveInferencePlanner,
+    expected_steps,
+    plan_free_energy,
+    plan_targets,
+    select_plan,
+)
+
+HIDDEN = 16
+
+
+@pytest.fixture(autouse=True, scope="module")
+def _one_thread():
+    # the models here are tiny: handing their ops to a second thread costs more than it saves
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)
+
+
+def _vector_model():
+    torch.manual_seed(0)
+    return VariationalRNN.for_vectors(3, z_dim=2, hidden_size=HIDDEN, embed_size=16)
+
+
+def _pixel_model(obs_shape=(4, 8, 8)):
+    torch.manual_seed(0)
+    return VariationalRNN(ConvEncoder(obs_shape, channels=(8, 8), embed_size=16),
+                          BernoulliDecoder(HIDDEN, obs_shape, channels=(8, 8)),
+                          z_dim=4, hidden_size=HIDDEN, mlp_size=16)
+
+
+def _td(model, batch=(), seed=1, goal_dtype=None):
+    g = torch.Generator().manual_seed(seed)
+    shape = (*batch, *model.obs_shape)
+    if len(model.obs_shape) == 3:  # pixels, stored as uint8
+        obs = torch.randint(0, 256, shape, generator=g, dtype=torch.uint8)
+        goal = torch.randint(0, 256, shape, generator=g, dtype=torch.uint8)
+    else:
+        obs, goal = torch.randn(shape, generator=g), torch.randn(shape, generator=g)
+    if goal_dtype is not None:
+        goal = goal.to(goal_dtype)
+    return TensorDict({
+        "observation": obs, "goal_observation": goal,
+        "h": 0.1 * torch.randn(*batch, HIDDEN, generator=g),
+        "c": 0.1 * torch.randn(*batch, HIDDEN, generator=g),
+        "is_init": torch.zeros(*batch, 1, dtype=torch.bool),
+    }, list(batch))
+
+
+def _plan(planner, td, seed=0):
+    torch.manual_seed(seed)
+    return planner(td.clone())
+
+
+# --- the objective and the selection -------------------------------------------------------
+def test_free_energy_is_eq6_written_out_step_by_step():
+    model = _vector_model()
+    E, K, N, zd = 2, 3, 4, model.z_dim
+    torch.manual_seed(3)
+    h, c = torch.randn(E, HIDDEN), torch.randn(E, HIDDEN)
+    obs, goal = torch.randn(E, 3), torch.randn(E, 3)
+    z, scale = torch.rand(E, K, N + 1, zd) * 2 - 1, torch.rand(E, K, N + 1, zd) + 0.1
+    logits = torch.randn(E, K, N)
+    with torch.no_grad():
+        fe = plan_free_energy(model, h, c, plan_targets(obs, goal, N), z, scale, logits)
+        weights = logits.softmax(-1)
+        for e in range(E):
+            for k in range(K):
+                h_t, c_t, total = h[e], c[e], 0.0
+                for step in range(N + 1):  # step 0 is tau = -1
+                    loc, sc = model.prior(h_t)
+                    total += gaussian_kl(z[e, k, step], scale[e, k, step], loc, sc)
+                    h_t, c_t = model.rnn(z[e, k, step], h_t, c_t)
+                    params = model.decoder(h_t)
+                    if step == 0:
+                        total -= model.decoder.log_prob(params, obs[e])
+                    else:
+                        total -= weights[e, k, step - 1] * model.decoder.log_prob(params, goal[e])
+                assert torch.allclose(fe.total[e, k], total, rtol=1e-5, atol=1e-4)
+
+
+def test_free_energy_without_scales_is_its_minimum_over_the_scales():
+    model = _vector_model()
+    torch.manual_seed(4)
+    h, c = torch.randn(1, HIDDEN), torch.randn(1, HIDDEN)
+    targets = plan_targets(torch.randn(1, 3), torch.randn(1, 3), 2)
+    z, logits = torch.rand(1, 5, 3, model.z_dim) * 2 - 1, torch.zeros(1, 5, 2)
+    with torch.no_grad():
+        best = plan_free_energy(model, h, c, targets, z, None, logits).total
+        for scale in (0.05, 0.3, 1.0, 3.0):
+            other = plan_free_energy(model, h, c, targets, z, torch.full_like(z, scale),
+                                     logits).total
+            assert (other >= best - 1e-4).all()
+
+
+def test_decoding_in_chunks_gives_the_same_free_energy_and_predictions():
+    model = _pixel_model()
+    torch.manual_seed(5)
+    E, K, N = 3, 4, 2
+    h, c = torch.randn(E, HIDDEN), torch.randn(E, HIDDEN)
+    targets = plan_targets(torch.rand(E, *model.obs_shape), torch.rand(E, *model.obs_shape), N)
+    z, scale = torch.rand(E, K, N + 1, model.z_dim) * 2 - 1, torch.rand(E, K, N + 1, 4) + 0.1
+    logits = torch.randn(E, K, N)
+    with torch.no_grad():
+        whole = plan_free_energy(model, h, c, targets, z, scale, logits, True, max_rows=None)
+        for rows in (1, 5, 7, 12):  # one candidate a call, two, a whole env
+            chunked = plan_free_energy(model, h, c, targets, z, scale, logits, True,
+                                       max_rows=rows)
+            assert torch.allclose(chunked.total, whole.total, rtol=1e-6)
+            assert torch.allclose(chunked.decoder_params, whole.decoder_params, atol=1e-6)
+
+
+def test_expected_steps_of_one_hot_and_uniform_weights():
+    n = 8
+    one_hot = torch.eye(n)  # c concentrated on tau: l = tau + 1
+    assert torch.equal(expected_steps(one_hot), torch.arange(1.0, n + 1))
+    assert expected_steps(torch.full((n,), 1 / n)).item() == pytest.approx((n + 1) / 2)
+
+
+def test_select_plan_keeps_the_lower_free_energy_half_then_the_fewest_steps():
+    free_energy = torch.tensor([5.0, 1.0, 3.0, 2.0])
+    steps = [1, 8, 2, 3]  # one-hot c on tau = l - 1
+    c = torch.stack([torch.eye(8)[s - 1] for s in steps])
+    # the lower half is {1 (F=1, l=8), 3 (F=2, l=3)}: plan 3; plan 0 is quickest but excluded
+    assert select_plan(free_energy, c, 0.5).item() == 3
+    assert select_plan(free_energy, c, 1.0).item() == 0  # no filter: the quickest
+    assert select_plan(free_energy, c, 0.25).item() == 1  # the single lowest F
+    batched = select_plan(torch.stack([free_energy, free_energy.flip(0)]),
+                          torch.stack([c, c.flip(0)]), 0.5)
+    assert batched.tolist() == [3, 0]
+
+
+def test_select_plan_breaks_ties_in_steps_by_lower_free_energy():
+    free_energy = torch.tensor([4.0, 2.0, 3.0, 9.0])
+    c = torch.full((4, 8), 1 / 8)  # every plan has l = 4.5
+    assert select_plan(free_energy, c, 0.75).item() == 1
+
+
+# --- the planner ---------------------------------------------------------------------------
+@pytest.mark.parametrize("make_model", [_vector_model, _pixel_model])
+def test_free_energy_of_the_chosen_plan_decreases_with_iterations(make_model):
+    model = make_model()
+    td = _td(model, (2,))
+    one = _plan(ActiveInferencePlanner(model, iterations=1), td)
+    many = _plan(ActiveInferencePlanner(model, iterations=60), td)
+    assert one["plan_iterations"].tolist() == [1, 1] and many["plan_iterations"].tolist() == [60,
+                                                                                            60]
+    assert (many["plan_free_energy"] < one["plan_free_energy"] - 1.0).all()
+
+
+def test_writes_z_belief_and_diagnostics_with_the_tensordict_batch_shape():
+    model = _pixel_model()
+    planner = ActiveInferencePlanner(model, horizon=5, num_candidates=4, iterations=2)
+    for batch in [(), (3,)]:
+        out = _plan(planner, _td(model, batch))
+        assert out["z"].shape == (*batch, model.z_dim)
+        assert out["z"].abs().max() <= 1  # tanh(A^mu)
+        assert out["belief_h"].shape == out["belief_c"].shape == (*batch, HIDDEN)
+        assert out["plan_free_energy"].shape == out["plan_goal_nll"].shape == batch
+        assert out["plan_goal_weights"].shape == (*batch, 5)
+        assert torch.allclose(out["plan_goal_weights"].sum(-1), torch.ones(batch))
+        assert out["plan_expected_steps"].shape == batch
+        assert out["plan_predictions"].shape == (*batch, 5, *model.obs_shape)
+        assert 0 <= out["plan_predictions"].min() and out["plan_predictions"].max() <= 1
+    no_pred = ActiveInferencePlanner(model, iterations=1, write_predictions=False)
+    assert "plan_predictions" not in _plan(no_pred, _td(model)).keys()
+
+
+def test_belief_is_the_lstm_of_the_chosen_previous_latent():
+    model = _vector_model()
+    planner = ActiveInferencePlanner(model, iterations=5, warm_start=True)
+    td = _td(model, (2,))
+    out = _plan(planner, td)
+    a_mu, a_sigma, a_c = planner.objective.split(planner._previous_plan)  # the final plans
+    targets = plan_targets(td["observation"], td["goal_observation"], planner.horizon)
+    with torch.no_grad():
+        fe = plan_free_energy(model, td["h"], td["c"], targets, a_mu.tanh(),
+                              torch.nn.functional.softplus(a_sigma), a_c)
+        chosen = select_plan(fe.total, fe.goal_weights)
+        z_prev = a_mu.tanh()[torch.arange(2), chosen, 0]  # tau = -1
+        h, c = model.rnn(z_prev, td["h"], td["c"])
+    assert torch.allclose(out["belief_h"], h, atol=1e-6)
+    assert torch.allclose(out["belief_c"], c, atol=1e-6)
+    assert torch.allclose(out["z"], a_mu.tanh()[torch.arange(2), chosen, 1])
+    assert torch.allclose(out["plan_free_energy"], fe.total[torch.arange(2), chosen])
+
+
+def test_state_is_zeroed_at_episode_start():
+    model = _vector_model()
+    planner = ActiveInferencePlanner(model, iterations=3, num_candidates=4)
+    td = _td(model)
+    td["is_init"] = torch.ones(1, dtype=torch.bool)
+    zero = td.clone()
+    zero["h"], zero["c"] = torch.zeros(HIDDEN), torch.zeros(HIDDEN)
+    assert torch.equal(_plan(planner, td)["z"], _plan(planner, zero)["z"])
+
+
+def test_each_env_is_scored_against_its_own_goal():
+    model = _vector_model()
+    # zero init std: all plans start at A = 0, so only the goals tell the two envs apart
+    planner = ActiveInferencePlanner(model, iterations=20, num_candidates=2, init_mu_std=0.0,
+                                     init_sigma_std=0.0)
+    td = _td(model, (3,))
+    for key in ("observation", "h", "c"):
+        td[key] = td[key][:1].expand_as(td[key]).clone()
+    td["goal_observation"][2] = td["goal_observation"][0]
+    z = _plan(planner, td)["z"]
+    assert torch.allclose(z[0], z[2], atol=1e-6)
+    assert not torch.allclose(z[0], z[1], atol=1e-5)
+
+
+def test_a_fixed_goal_replaces_the_goal_key():
+    model = _vector_model()
+    td = _td(model)
+    from_key = _plan(ActiveInferencePlanner(model, iterations=3), td)
+    fixed = ActiveInferencePlanner(model, iterations=3, goal=td["goal_observation"].clone(),
+                                   goal_key=None)
+    assert "goal_observation" not in fixed.in_keys
+    assert torch.equal(_plan(fixed, td.exclude("goal_observation"))["z"], from_key["z"])
+
+
+@pytest.mark.parametrize("grad_mode", ["enabled", "no_grad"])
+def test_no_model_parameter_gets_a_grad(grad_mode):
+    model = _pixel_model()
+    planner = ActiveInferencePlanner(model, iterations=3, num_candidates=4)
+    td = _td(model, (2,))
+    if grad_mode == "no_grad":
+        with torch.no_grad():
+            _plan(planner, td)
+    else:
+        _plan(planner, td)
+    assert [n for n, p in model.named_parameters() if p.grad is not None] == []
+    assert all(p.requires_grad for p in model.parameters())  # left as they were
+
+
+def test_warm_start_shifts_each_envs_plans_by_one_step_and_restarts_new_episodes():
+    model = _vector_model()
+    planner = ActiveInferencePlanner(model, horizon=4, num_candidates=3, iterations=2,
+                                     warm_start=True)
+    _plan(planner, _td(model, (2,)))
+    previous = planner.objective.split(planner._previous_plan)
+    is_init = torch.tensor([False, True])
+    start = planner.objective.split(planner._initial_plan(2, is_init, "cpu", torch.float32))
+    for old, new in zip(previous[:2], start[:2], strict=True):  # A^mu, A^sigma
+        assert torch.equal(new[0, :, :-1], old[0, :, 1:])  # the old tau becomes tau - 1
+        assert not torch.allclose(new[1, :, :-1], old[1, :, 1:])  # env 1: a fresh draw
+    assert torch.equal(start[2][0, :, :-1], previous[2][0, :, 1:])  # A^c
+    assert torch.equal(start[2][1], torch.zeros(3, 4))
+
+
+def test_early_stop_ends_when_the_best_free_energy_stalls():
+    model = _vector_model()
+    # any improvement below 100% of |F| counts as stalled: stop at the second check
+    planner = ActiveInferencePlanner(model, iterations=500, early_stop=True, early_stop_window=5,
+                                     early_stop_rtol=1.0)
+    assert _plan(planner, _td(model))["plan_iterations"].item() == 10
+    never = ActiveInferencePlanner(model, iterations=12, early_stop=True, early_stop_window=5,
+                                   early_stop_rtol=-math.inf)
+    assert _plan(never, _td(model))["plan_iterations"].item() == 12
+
+
+def test_compile_failure_falls_back_to_eager_planning(monkeypatch):
+    model = _vector_model()
+
+    def broken(fn, **kwargs):
+        def run(*args):
+            raise RuntimeError("no compiler here")
+        return run
+
+    monkeypatch.setattr(torch, "compile", broken)
+    planner = ActiveInferencePlanner(model, iterations=3, compile=True)
+    eager = _plan(ActiveInferencePlanner(model, iterations=3), _td(model))
+    with pytest.warns(UserWarning, match="planning eagerly"):
+        out = _plan(planner, _td(model))
+    assert torch.equal(out["z"], eager["z"]) and planner.compile is False
+
+
+# --- errors --------------------------------------------------------------------------------
+def test_a_missing_goal_key_raises_a_key_error_naming_it():
+    model = _vector_model()
+    planner = ActiveInferencePlanner(model, iterations=1, goal_key="my_goal")
+    with pytest.raises(KeyError, match="my_goal"):
+        planner(_td(model))
+
+
+@pytest.mark.parametrize("goal, message", [
+    (torch.zeros(5), r"shape \(3,\)"),
+    (torch.zeros(2, 3), r"shape \(3,\)"),
+    (torch.zeros(3, dtype=torch.int64), "floating dtype"),
+    (torch.zeros(3, dtype=torch.uint8), "floating dtype"),  # a float observation
+])
+def test_a_wrong_goal_shape_or_dtype_raises_a_value_error_naming_the_expected(goal, message):
+    model = _vector_model()
+    td = _td(model)
+    td["goal_observation"] = goal
+    with pytest.raises(ValueError, match=message):
+        ActiveInferencePlanner(model, iterations=1)(td)
+
+
+def test_a_pixel_goal_must_match_the_observation_shape_and_be_uint8_or_float():
+    model = _pixel_model()
+    td = _td(model, (2,))
+    td["goal_observation"] = torch.zeros(2, 3, 8, 8, dtype=torch.uint8)
+    with pytest.raises(ValueError, match=r"\(2, 4, 8, 8\) or \(4, 8, 8\)"):
+        ActiveInferencePlanner(model, iterations=1)(td)
+    td["goal_observation"] = torch.zeros(2, 4, 8, 8, dtype=torch.int32)
+    with pytest.raises(ValueError, match="uint8"):
+        ActiveInferencePlanner(model, iterations=1)(td)
+    td["goal_observation"] = torch.full((2, 4, 8, 8), 0.5)  # float goals in [0, 1] are fine
+    assert ActiveInferencePlanner(model, iterations=1)(td)["z"].shape == (2, 4)
+
+
+@pytest.mark.parametrize("kwargs", [
+    {"horizon": 0}, {"num_candidates": 0}, {"iterations": 0}, {"keep_fraction": 0.0},
+    {"keep_fraction": 1.5}, {"lr": 0.0}, {"decay": 1.0},
+])
+def test_invalid_settings_raise_value_errors(kwargs):
+    name = next(iter(kwargs))
+    with pytest.raises(ValueError, match=name):
+        ActiveInferencePlanner(_vector_model(), **kwargs)
+
+
+# --- in a collector ------------------------------------------------------------------------
+def _maze_env():
+    from torchrl_aif.envs import make_maze_env
+
+    env = make_maze_env(goal_observation=True)
+    env.append_transform(make_state_primer(HIDDEN, 2))
+    return env
+
+
+def test_goal_directed_policy_in_a_collector_on_two_envs_with_different_goals():
+    from torchrl_aif.envs import MazeEnv
+
+    model = _pixel_model((len(MazeEnv.CHANNELS), 16, 16))
+    actor = TanhGaussianActorHead(HIDDEN, 2, action_high=2.0, hidden=(16,))
+    planner = ActiveInferencePlanner(model, num_candidates=4, iterations=3)
+    policy = make_acting_policy(model, actor, planner=planner)
+    env = SerialEnv(2, _maze_env)
+    for seed in range(20):  # a seed that gives the two envs different goals
+        env.set_seed(seed)
+        if env.reset()["goal_index"].unique().numel() == 2:
+            break
+    env.set_seed(seed)  # the collector's reset draws the same goals again
+    collector = Collector(env, policy, frames_per_batch=6, total_frames=6,
+                          auto_register_policy_transforms=False)
+    batch = next(iter(collector))
+    collector.shutdown()
+    assert batch.batch_size == (2, 3)
+    assert batch["goal_index"][0, 0] != batch["goal_index"][1, 0]
+    goals = batch["goal_observation"]
+    assert not torch.equal(goals[0, 0], goals[1, 0])
+    assert not torch.allclose(batch["z"][0], batch["z"][1])
+    assert batch["plan_iterations"].eq(3).all()
+    assert torch.equal(batch["next", "h"], batch["belief_h"])  # the refreshed belief is carried
+    assert [n for n, p in model.named_parameters() if p.grad is not None] == []
+
+
+# --- goals from experience -----------------------------------------------------------------
+def _frames():
+    # frame 1 reaches goal 0, frame 3 goal 1; frame 2 ends by time limit (not terminated)
+    return TensorDict({
+        "goal_index": torch.tensor([[0], [0], [1], [1]]),
+        "observation": torch.arange(4.0).view(4, 1),
+        "next": {"observation": torch.arange(4.0).view(4, 1) + 10,
+                 "terminated": torch.tensor([[False], [True], [False], [True]])},
+    }, [4])
+
+
+def test_goal_from_replay_returns_the_next_observation_of_a_goal_reaching_frame():
+    from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
+
+    from torchrl_aif.planners import goal_from_replay
+
+    buffer = TensorDictReplayBuffer(storage=LazyTensorStorage(10))
+    buffer.extend(_frames())
+    assert goal_from_replay(buffer, 0).tolist() == [11.0]
+    assert goal_from_replay(buffer.storage, 1).tolist() == [13.0]
+    nested = _frames()
+    nested["next", "goal_index"] = nested.pop("goal_index")  # only under "next"
+    assert goal_from_replay(nested, 1).tolist() == [13.0]
+
+
+def test_goal_from_replay_raises_lookup_error_when_the_goal_was_never_reached():
+    from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
+
+    from torchrl_aif.planners import goal_from_replay
+
+    with pytest.raises(LookupError, match="goal 2"):
+        goal_from_replay(_frames(), 2)
+    with pytest.raises(LookupError, match="empty"):
+        goal_from_replay(TensorDictReplayBuffer(storage=LazyTensorStorage(4)), 0)
