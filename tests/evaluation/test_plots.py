@@ -1,0 +1,22 @@
+import matplotlib.image as mpimg
+
+from torchrl_aif.envs import MazeLayout
+from torchrl_aif.evaluation import EpisodeRecord
+from torchrl_aif.evaluation.plots import plot_learning_curve, plot_trajectories
+
+
+def test_learning_curve_over_runs_is_written_as_a_png(tmp_path):
+    runs = [[(1000 * i, i / 10) for i in range(10)], [(1000 * i + 500, i / 12) for i in range(9)]]
+    path = plot_learning_curve(runs, tmp_path / "curve.png", random_frames=2000)
+    h, w, _ = mpimg.imread(path).shape
+    assert h > 300 and w > 500
+
+
+def test_trajectory_figure_has_one_panel_per_goal_and_behaviour(tmp_path):
+    layout = MazeLayout.paper()
+    rec = EpisodeRecord(goal_index=0, success=True, steps=2, collisions=0, episode_return=100.0,
+                        first_goal=0, positions=[[0, 0], [3, -3], [7, -7]])
+    path = plot_trajectories(layout, {"habitual": [rec], "goal-directed": [rec]},
+                             tmp_path / "traj.png")
+    h, w, _ = mpimg.imread(path).shape
+    assert h > w * 0.8  # two rows of two square panels
