@@ -1,0 +1,79 @@
+"""The acting policy inside a real TorchRL Collector on the maze."""
+
+import dataclasses
+import functools
+
+import torch
+from torchrl.collectors import Collector
+from torchrl.envs.utils import ExplorationType
+
+from torchrl_aif.envs import MazeLayout, make_maze_env
+from torchrl_aif.modules import (
+    TanhGaussianActorHead,
+    VariationalRNN,
+    make_acting_policy,
+    make_state_primer,
+    ou_step,
+)
+
+HIDDEN = 16
+
+
+def _env(max_steps=6):
+    env = make_maze_env(layout=dataclasses.replace(MazeLayout.paper(), max_steps=max_steps))
+    env.append_transform(make_state_primer(HIDDEN, 2))
+    return env
+
+
+def _policy():
+    torch.manual_seed(0)
+    wm = VariationalRNN.for_pixels(z_dim=4, hidden_size=HIDDEN, embed_size=16, mlp_size=16)
+    return wm, make_acting_policy(wm, TanhGaussianActorHead(HIDDEN, 2, 2.0, hidden=(16,)))
+
+
+def _collect(policy, frames, exploration=ExplorationType.RANDOM):
+    collector = Collector(functools.partial(_env), policy, frames_per_batch=frames,
+                          total_frames=frames, exploration_type=exploration,
+                          auto_register_policy_transforms=False)
+    collector.set_seed(0)
+    batch = next(iter(collector))
+    collector.shutdown()
+    return batch
+
+
+def test_state_is_carried_between_steps_and_zeroed_at_each_episode_start():
+    _, policy = _policy()
+    batch = _collect(policy, 20)  # episodes of 6 steps: resets at frames 0, 6, 12, 18
+    is_init = batch["is_init"].squeeze(-1)
+    assert is_init.nonzero().squeeze(-1).tolist() == [0, 6, 12, 18]
+    assert (batch["h"][is_init] == 0).all() and (batch["c"][is_init] == 0).all()
+    same_episode = ~is_init[1:]
+    torch.testing.assert_close(batch["h"][1:][same_episode], batch["next", "h"][:-1][same_episode])
+    assert batch["next", "h"].abs().sum(-1).min() > 0  # the carried state is never left at zero
+
+
+def test_deterministic_policy_recomputes_from_the_carried_state():
+    wm, policy = _policy()
+    batch = _collect(policy, 8, ExplorationType.DETERMINISTIC)
+    with torch.no_grad():
+        out = wm.filter_step(batch["h"], batch["c"], wm.encoder(batch["observation"]),
+                             sample=False)
+        feature = wm.rnn(wm.prior(out.h)[0], out.h, out.c)[0]
+        action = policy[3].module.actor.sample(feature, deterministic=True)[0]
+    torch.testing.assert_close(batch["next", "h"], out.h)
+    torch.testing.assert_close(batch["action"], action)
+
+
+def test_motor_noise_is_an_ou_process_with_unit_variance_and_lag_one_correlation_0_7():
+    torch.manual_seed(0)
+    eps = torch.randn(20000, 1)
+    samples = [eps]
+    for _ in range(30):
+        eps = ou_step(eps, theta=0.3)
+        samples.append(eps)
+    x = torch.stack(samples)  # [31, N, 1]
+    assert abs(float(x[-1].var()) - 1.0) < 0.05
+    corr = float((x[1:] * x[:-1]).mean())
+    assert abs(corr - 0.7) < 0.03
+    restarted = ou_step(torch.full((5000, 1), 3.0), 0.3, torch.ones(5000, 1, dtype=torch.bool))
+    assert abs(float(restarted.mean())) < 0.1  # a new episode starts from N(0, 1)
