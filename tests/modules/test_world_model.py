@@ -51,9 +51,11 @@ def test_bernoulli_log_prob_matches_cross_entropy_sum():
 def test_gaussian_decoder_log_prob_of_standard_normal():
     dec = GaussianDecoder(4, obs_dim=3, min_scale=0.0)
     # softplus(raw) = 1 when raw = log(e - 1)
-    params = torch.cat([torch.zeros(1, 3), torch.full((1, 3), float(torch.log(torch.e - torch.tensor(1.0))))], -1)
+    raw = float(torch.log(torch.e - torch.tensor(1.0)))
+    params = torch.cat([torch.zeros(1, 3), torch.full((1, 3), raw)], -1)
     lp = dec.log_prob(params, torch.zeros(1, 3))
-    assert torch.allclose(lp, torch.tensor([-1.5 * float(torch.log(torch.tensor(2 * torch.pi)))]), atol=1e-5)
+    expected = -1.5 * float(torch.log(torch.tensor(2 * torch.pi)))  # 3 x log N(0; 0, 1)
+    assert torch.allclose(lp, torch.tensor([expected]), atol=1e-5)
 
 
 def test_wrong_observation_shape_or_dtype_raises_clear_error():

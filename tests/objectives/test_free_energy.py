@@ -44,7 +44,7 @@ def test_free_energy_decreases_on_a_small_synthetic_sequence_dataset():
     loss = FreeEnergyLoss(wm)
     opt = torch.optim.Adam(wm.parameters(), lr=3e-3)
     history = []
-    for step in range(300):
+    for _ in range(300):
         idx = torch.randint(0, N, (16,))
         out = loss(_td(obs[idx], 32))
         opt.zero_grad()

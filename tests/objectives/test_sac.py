@@ -18,8 +18,9 @@ def _batch():
     obs = torch.randint(0, 256, (B, T + 1, 16, 16, 16), dtype=torch.uint8)
     return TensorDict({
         "observation": obs[:, :-1], ("next", "observation"): obs[:, 1:],
-        "action": torch.rand(B, T, 2) * 4 - 2, "h": torch.zeros(B, T, H), "c": torch.zeros(B, T, H),
-        ("next", "reward"): torch.randn(B, T, 1), ("next", "terminated"): torch.zeros(B, T, 1, dtype=torch.bool),
+        "action": torch.rand(B, T, 2) * 4 - 2, "h": torch.zeros(B, T, H),
+        "c": torch.zeros(B, T, H), ("next", "reward"): torch.randn(B, T, 1),
+        ("next", "terminated"): torch.zeros(B, T, 1, dtype=torch.bool),
     }, [B, T])
 
 
@@ -48,7 +49,8 @@ def test_bootstrap_target_carries_no_gradient():
     sac = agent.sac
     feature = torch.randn(4, H, requires_grad=True)
     next_feature = torch.randn(4, H, requires_grad=True)
-    out = sac(feature, torch.zeros(4, 2), torch.ones(4), next_feature, torch.zeros(4, dtype=torch.bool))
+    done = torch.zeros(4, dtype=torch.bool)
+    out = sac(feature, torch.zeros(4, 2), torch.ones(4), next_feature, done)
     out["loss_qvalue"].backward()
     assert next_feature.grad is None and feature.grad is not None
 

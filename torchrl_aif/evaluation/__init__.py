@@ -9,4 +9,5 @@ from torchrl_aif.evaluation.metrics import (
     summarize,
 )
 
-__all__ = ["EpisodeRecord", "episode_record", "evaluate_policy", "json_safe", "records_to_json", "summarize"]
+__all__ = ["EpisodeRecord", "episode_record", "evaluate_policy", "json_safe", "records_to_json",
+           "summarize"]
