@@ -45,7 +45,7 @@ from torchrl_aif.evaluation.plots import plot_trajectories  # noqa: E402
 from torchrl_aif.modules import make_state_primer  # noqa: E402
 from torchrl_aif.planners import ActiveInferencePlanner, CEMLatentPlanner  # noqa: E402
 from torchrl_aif.utils import CheckpointManager, apply_overrides, config_from_dict  # noqa: E402
-from torchrl_aif.utils.config import ConfigError  # noqa: E402
+from torchrl_aif.utils.config import run_cli  # noqa: E402
 
 
 @dataclass(frozen=True)
@@ -173,8 +173,4 @@ def main(argv):
 
 
 if __name__ == "__main__":
-    try:
-        main(sys.argv[1:])
-    except ConfigError as err:
-        print(f"configuration error: {err}", file=sys.stderr)
-        sys.exit(2)
+    run_cli(main)

@@ -18,7 +18,6 @@ import dataclasses
 import functools
 import json
 import random
-import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -36,7 +35,7 @@ from torchrl_aif.evaluation.plots import plot_learning_curve, plot_trajectories
 from torchrl_aif.modules import VariationalRNN, make_state_primer
 from torchrl_aif.trainers import HabitualAgent, JointUpdater
 from torchrl_aif.utils import CheckpointManager, apply_overrides, config_from_dict
-from torchrl_aif.utils.config import ConfigError, config_to_dict
+from torchrl_aif.utils.config import ConfigError, config_to_dict, run_cli
 
 
 # --- configuration: the paper's values as defaults ------------------------------------------
@@ -324,8 +323,4 @@ def finish(cfg, run_dir, agent, policy, eval_env, history, logger) -> dict:
 
 
 if __name__ == "__main__":
-    try:
-        main(sys.argv[1:])
-    except ConfigError as err:
-        print(f"configuration error: {err}", file=sys.stderr)
-        sys.exit(2)
+    run_cli(main)

@@ -21,7 +21,6 @@ from __future__ import annotations
 import dataclasses
 import functools
 import json
-import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -49,7 +48,7 @@ from torchrl_aif.modules import (  # noqa: E402
 from torchrl_aif.modules.world_model import observation_to_float  # noqa: E402
 from torchrl_aif.objectives import FreeEnergyLoss  # noqa: E402
 from torchrl_aif.utils import apply_overrides  # noqa: E402
-from torchrl_aif.utils.config import ConfigError  # noqa: E402
+from torchrl_aif.utils.config import run_cli  # noqa: E402
 
 
 @dataclass(frozen=True)
@@ -232,8 +231,4 @@ def main(argv):
 
 
 if __name__ == "__main__":
-    try:
-        main(sys.argv[1:])
-    except ConfigError as err:
-        print(f"configuration error: {err}", file=sys.stderr)
-        sys.exit(2)
+    run_cli(main)

@@ -13,7 +13,8 @@ import types
 import typing
 from typing import Any
 
-__all__ = ["ConfigError", "apply_overrides", "config_from_dict", "config_to_dict", "parse_value"]
+__all__ = ["ConfigError", "apply_overrides", "config_from_dict", "config_to_dict", "parse_value",
+           "run_cli"]
 
 
 class ConfigError(ValueError):
@@ -114,6 +115,17 @@ def config_from_dict(cls, data: dict):
         else:
             kwargs[name] = value
     return cls(**kwargs)
+
+
+def run_cli(main) -> None:
+    """Run ``main(sys.argv[1:])``; a :class:`ConfigError` prints its message and exits with 2."""
+    import sys
+
+    try:
+        main(sys.argv[1:])
+    except ConfigError as err:
+        print(f"configuration error: {err}", file=sys.stderr)
+        sys.exit(2)
 
 
 def dumps(config) -> str:
