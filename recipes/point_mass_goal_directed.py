@@ -56,11 +56,13 @@ from torchrl_aif.utils.config import ConfigError, config_to_dict  # noqa: E402
 # --- configuration --------------------------------------------------------------------------
 @dataclass(frozen=True)
 class EnvConfig:
-    max_steps: int = 20  # time limit: the nearer goal is 4-5 steps away, the far one 8 more
-    max_step: float = 0.2  # action box [-0.2, 0.2]^2 in the arena [-1, 1]^2
-    goal_radius: float = 0.2
+    max_steps: int = 20  # time limit: the nearer goal is 3-4 steps away, the other 6-7 more
+    max_step: float = 0.25  # action box [-0.25, 0.25]^2 in the arena [-1, 1]^2
+    goal_offset: float = 0.8  # goal centres at (g, -g) and (-g, g)
+    goal_radius: float = 0.25
     goal_reward: float = 10.0
-    collision_penalty: float = 0.0
+    collision_penalty: float = 0.25  # the maze's -2.5 for +100, scaled to the reward
+    observe_visited: bool = True  # see the module docstring
 
 
 @dataclass(frozen=True)
@@ -69,6 +71,7 @@ class ModelConfig:
     hidden_size: int = 64  # LSTM
     embed_size: int = 32  # MLP encoder output
     mlp_size: int = 64  # prior / posterior MLP width
+    decoder_min_scale: float = 0.01  # floor of the Gaussian likelihood's scale
     sac_hidden: tuple[int, ...] = (64, 64)
     kl_weight: float = 1.0  # free energy, Eq. (5)
 
@@ -79,17 +82,17 @@ class OptimConfig:
     alpha_lr: float = 3e-4
     gamma: float = 0.8  # A.2.2
     tau: float = 0.005
-    init_alpha: float = 1.0
+    init_alpha: float = 0.1  # the maze's 1.0 for a reward of 100, scaled to the reward
     # SAC's target entropy; none: -|A| for a unit action box, shifted by |A| log(action_high)
     # because the entropy of the same squashed Gaussian shrinks with the box it is scaled to
     target_entropy: float | None = None
-    rl_weight: float = 1.0  # weight of the SAC losses in the joint gradient into the RNN
+    rl_weight: float = 0.1  # weight of the SAC losses in the joint gradient (1.0: collapse)
     max_grad_norm: float | None = 100.0
 
 
 @dataclass(frozen=True)
 class CollectorConfig:
-    total_frames: int = 24_000
+    total_frames: int = 15_000
     random_frames: int = 1_500
     frames_per_batch: int = 30
     update_every: int = 3  # one world-model + one SAC step every 3 env steps (A.2.2)
@@ -105,10 +108,10 @@ class ReplayConfig:
 
 @dataclass(frozen=True)
 class PlannerConfig:
-    iterations: int = 100  # the paper's 1000 is not needed here: see the README's numbers
+    iterations: int = 100  # the paper's 1000, cut for time; lr raised to match (docstring)
     num_candidates: int = 16  # the paper's batch
     horizon: int = 8  # the paper's
-    lr: float = 0.005  # RMSProp, A.2.3
+    lr: float = 0.05  # RMSProp; the paper's 0.005 with 1000 iterations moves A^mu as far
     decay: float = 0.9
 
 
@@ -162,8 +165,10 @@ def parse_config(argv: list[str]) -> Config:
 
 # --- builders ------------------------------------------------------------------------------
 def make_env(cfg: Config, seed: int, goal_observation: bool = False):
-    env = make_point_mass_env(goal_observation=goal_observation,
-                              **dataclasses.asdict(cfg.env))
+    kwargs = dataclasses.asdict(cfg.env)
+    g = kwargs.pop("goal_offset")
+    env = make_point_mass_env(goal_observation=goal_observation, goals=((g, -g), (-g, g)),
+                              **kwargs)
     env.append_transform(make_state_primer(cfg.model.hidden_size, 2))
     env.set_seed(seed)
     return env
@@ -171,8 +176,10 @@ def make_env(cfg: Config, seed: int, goal_observation: bool = False):
 
 def make_agent(cfg: Config) -> HabitualAgent:
     m, o = cfg.model, cfg.optim
-    world_model = VariationalRNN.for_vectors(2, z_dim=m.z_dim, hidden_size=m.hidden_size,
+    obs_dim = 4 if cfg.env.observe_visited else 2
+    world_model = VariationalRNN.for_vectors(obs_dim, z_dim=m.z_dim, hidden_size=m.hidden_size,
                                              embed_size=m.embed_size, mlp_size=m.mlp_size)
+    world_model.decoder.min_scale = m.decoder_min_scale
     agent = HabitualAgent(world_model, action_dim=2, action_high=cfg.env.max_step,
                           gamma=o.gamma, hidden=m.sac_hidden, ou_theta=cfg.collector.ou_theta,
                           kl_weight=m.kl_weight, tau=o.tau, init_alpha=o.init_alpha)
