@@ -1,26 +1,47 @@
 """Habitual, then goal-directed behaviour on the two-goal point mass: the library beyond the maze.
 
 Han, Doya & Tani, "Goal-Directed Planning by Reinforcement Learning and Active Inference", on a
-vector-observation TorchRL env (``torchrl_aif/PointMass-v0``) with a Gaussian likelihood and no
-maze code. Reads top to bottom: config, env, agent, replay buffer, collector, the habitual
-learning loop (one joint world-model + SAC step every 3 frames after a random phase), then
-``eval.episodes`` episodes habitually and the same episodes goal-directed (the active-inference
-planner in the policy's planner slot, given the effective goal's observation), from the same
-seeds. Writes ``report.json`` (success rate, steps to the goal, wrong-goal-first rate, wall
-seconds per env step, for a random policy too) and ``trajectories.png`` (rows habitual /
-goal-directed, one column per effective goal) to the run directory.
+vector-observation TorchRL env (``torchrl_aif/PointMass-v0``, :mod:`torchrl_aif.envs.point_mass`)
+with a Gaussian likelihood (``VariationalRNN.for_vectors``) and no maze code. Reads top to
+bottom: config, env, agent, replay buffer, collector, the habitual learning loop (one joint
+world-model + SAC step every 3 frames after a random phase), then ``eval.episodes`` episodes
+habitually and the same episodes goal-directed (the active-inference planner in the policy's
+planner slot, reading the effective goal's observation from ``"goal_observation"``), from the
+same seeds. Writes to the run directory ``report.json`` (success rate, steps to the goal,
+wrong-goal-first rate, wall seconds per env step, for a random policy too, and a probe of how
+far the latent steers the actor) and ``trajectories.png`` (rows habitual / goal-directed, one
+column per effective goal).
 
-    python recipes/point_mass_goal_directed.py                            # train + evaluate
-    python recipes/point_mass_goal_directed.py preset=smoke run_dir=runs/pm-smoke
+    python recipes/point_mass_goal_directed.py                       # train + evaluate, ~7 min
+    python recipes/point_mass_goal_directed.py preset=smoke run_dir=runs/pm-smoke      # < 1 min
+    python recipes/point_mass_goal_directed.py preset=position_only
     python recipes/point_mass_goal_directed.py load=runs/point_mass/default-seed0 \\
-        planner.iterations=200 run_dir=runs/pm-it200      # re-evaluate a trained agent
+        planner.iterations=200      # re-evaluate a trained agent: <load>/eval-it200
 
 Every field of :class:`Config` can be set as ``key=value`` (dotted for sections).
 
-Departures from the maze recipe's (paper) defaults, for a 2-D task on a few CPU minutes: short
-episodes (20 steps: enough to visit both goals, 4-5 steps to the nearer), small networks (LSTM
-64, z 4, MLPs 64), 1,500 random frames and 24,000 frames in all; gamma 0.8 and the rest of the
-paper's optimisation as they are.
+Departures from the maze recipe's (paper) values, each for a measured reason:
+
+- Task scale: 20-step episodes, steps of at most 0.25 in [-1, 1]^2, goal discs of radius 0.25
+  (the nearer goal 3-4 steps from the start, the other 6-7 more); reward +10, collision -0.25,
+  so SAC's ``init_alpha`` is 0.1 (the maze's 1.0 against +100, scaled alike). Networks: LSTM 64,
+  z 4, MLPs 64. 15,000 frames after 1,500 random ones.
+- ``target_entropy``: SAC's ``-|A|`` assumes a unit action box; in a box of half-width 0.25 the
+  same squashed Gaussian has ``|A| log 0.25`` less entropy, and with ``-|A|`` the policy stayed
+  at the uniform distribution (entropy -1.86 of at most -1.83 after 9,000 frames).
+- ``rl_weight=0.1`` (SAC losses in the joint gradient into the RNN): at 1.0 the posterior
+  collapsed onto the prior (KL ~0.002 after 1,500 updates; the world model alone leaves
+  collapse after ~400) and the RNN state then carried no position at all.
+- ``observe_visited``: with the position alone the habit learned only the nearer goal (success
+  0.55-0.60 in 6 runs of 12-24k frames: the critic rated the wrong goal's corner as if the goal
+  could still pay, i.e. the LSTM had not learned to remember the visit); with the flags the
+  habit visits one goal, then the other, as the paper's agent does. ``preset=position_only``
+  is the setting without them. Either way the planner acts only through ``z_t``: whether it
+  can reach a goal depends on whether some ``z_t`` turns the actor that way, which
+  ``report.json`` measures under ``latent_control``.
+- Planner: 100 RMSProp iterations at lr 0.05 in place of 1000 at 0.005: RMSProp moves each
+  ``A^mu`` by about ``lr`` per iteration, so both budgets reach about as far; at lr 0.005 and
+  100 iterations the free energy of the chosen plan was still 231 (12 at lr 0.05).
 """
 
 from __future__ import annotations
@@ -148,6 +169,10 @@ PRESETS = {
               "eval.every_frames=300", "eval.episodes_during_training=2", "eval.episodes=4",
               "planner.iterations=10", "model.hidden_size=32", "model.mlp_size=32",
               "model.sac_hidden=(32,32)", "replay.max_episodes=100"],
+    # The paper's setting, memory left to the LSTM (no visited flags), with the full SAC
+    # gradient into the RNN, kept out of collapse by a lighter KL.
+    "position_only": ["env.observe_visited=false", "optim.rl_weight=1.0", "model.kl_weight=0.3",
+                      "optim.target_entropy=-3.0", "collector.total_frames=24000"],
 }
 
 
@@ -174,9 +199,8 @@ def make_env(cfg: Config, seed: int, goal_observation: bool = False):
     return env
 
 
-def make_agent(cfg: Config) -> HabitualAgent:
+def make_agent(cfg: Config, obs_dim: int) -> HabitualAgent:
     m, o = cfg.model, cfg.optim
-    obs_dim = 4 if cfg.env.observe_visited else 2
     world_model = VariationalRNN.for_vectors(obs_dim, z_dim=m.z_dim, hidden_size=m.hidden_size,
                                              embed_size=m.embed_size, mlp_size=m.mlp_size)
     world_model.decoder.min_scale = m.decoder_min_scale
@@ -199,14 +223,18 @@ def make_planner(cfg: Config, world_model) -> ActiveInferencePlanner:
 # --- the run -------------------------------------------------------------------------------
 def main(argv: list[str]) -> dict:
     cfg = parse_config(argv)
-    run_dir = Path(cfg.run_dir or f"runs/point_mass/{cfg.preset}-seed{cfg.seed}")
+    default_dir = (f"{cfg.load}/eval-it{cfg.planner.iterations}" if cfg.load
+                   else f"runs/point_mass/{cfg.preset}-seed{cfg.seed}")
+    run_dir = Path(cfg.run_dir or default_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
     (run_dir / "config.json").write_text(json.dumps(config_to_dict(cfg), indent=2))
     torch.set_num_threads(cfg.num_threads)
     torch.manual_seed(cfg.seed)
     np.random.seed(cfg.seed)
 
-    agent = make_agent(cfg)
+    probe_env = make_env(cfg, cfg.seed)
+    agent = make_agent(cfg, probe_env.observation_spec["observation"].shape[-1])
+    probe_env.close()
     history: list[dict] = []
     training = {}
     if cfg.load:
@@ -292,6 +320,8 @@ def evaluate(cfg: Config, run_dir: Path, agent: HabitualAgent, training: dict) -
     print("goal-directed:", json.dumps(json_safe(report["goal_directed"])))
     report["same_goals"] = [r.goal_index for r in rows["habitual"]] == \
         [r.goal_index for r in rows["goal-directed"]]
+    report["latent_control"] = latent_control(agent, env)
+    print("latent control:", json.dumps(report["latent_control"]))
     (run_dir / "report.json").write_text(json.dumps(json_safe(
         {**report, "records": {k: records_to_json(v) for k, v in rows.items()}}), indent=2))
     plot_trajectories(unwrap_point_mass(env), rows, run_dir / "trajectories.png")
@@ -299,6 +329,38 @@ def evaluate(cfg: Config, run_dir: Path, agent: HabitualAgent, training: dict) -
     print(f"report and figure in {run_dir}")
     env.close()
     return report
+
+
+@torch.no_grad()
+def latent_control(agent: HabitualAgent, env, samples: int = 512) -> dict:
+    """How far ``z_t`` steers the actor at the start (the planner acts only through ``z``).
+
+    From the first observation of an episode starting at the centre, ``samples`` latents are
+    drawn from the prior and uniformly from the latent box [-1, 1]^z; for each, the actor's
+    deterministic action from ``h_t = LSTM(z_t, h_{t-1})`` and the decoder's predicted next
+    position. Reports the share of actions heading to each goal (cosine > 0.7) and the
+    correlation between predicted displacement and action: the planner can only reach a goal
+    whose direction some ``z`` gives the actor, and only when the prediction it optimises
+    moves with the action.
+    """
+    inner, wm = unwrap_point_mass(env), agent.world_model
+    obs = env.reset(options={"position": (0.0, 0.0)})["observation"]
+    h, c = wm.initial_state((1,))
+    belief = wm.filter_step(h, c, wm.encoder(obs[None]), sample=False)
+    loc, scale = wm.prior(belief.h)
+    out = {}
+    for name, z in (("prior", loc + scale * torch.randn(samples, loc.shape[-1])),
+                    ("box", torch.rand(samples, loc.shape[-1]) * 2 - 1)):
+        h_t, _ = wm.rnn(z, belief.h.expand(samples, -1), belief.c.expand(samples, -1))
+        action, _ = agent.actor.sample(h_t, deterministic=True)
+        moved = wm.decoder.mean(wm.decoder(h_t))[:, :2] - obs[:2]
+        heading = torch.nn.functional.normalize(action, dim=-1)
+        toward = torch.nn.functional.normalize(torch.as_tensor(inner.goals) - obs[:2], dim=-1)
+        corr = [float(torch.corrcoef(torch.stack([moved[:, i], action[:, i]]))[0, 1])
+                for i in range(2)]
+        out[name] = {"share_toward_goal": ((heading @ toward.T) > 0.7).float().mean(0).tolist(),
+                     "corr_predicted_move_action": float(np.nanmean(corr))}
+    return out
 
 
 def format_table(report: dict) -> str:
@@ -337,7 +399,8 @@ def plot_trajectories(env, rows: dict, path, max_per_panel: int = 12):
             all_g = [r for r in records if r.goal_index == g]
             rate = np.mean([r.success for r in all_g]) if all_g else float("nan")
             steps = [r.steps for r in all_g if r.success]
-            ax.set_title(f"{label}: goal {g} {tuple(env.goals[g].round(1).tolist())}\n"
+            gx, gy = env.goals[g].tolist()
+            ax.set_title(f"{label}, goal {g} at ({gx:.1f}, {gy:.1f})\n"
                          f"{len(all_g)} episodes, success {rate:.0%}, steps "
                          f"{np.mean(steps) if steps else float('nan'):.1f}", fontsize=8)
             ax.set_xlim(-s - 0.05, s + 0.05)
