@@ -58,12 +58,9 @@ from __future__ import annotations
 import gymnasium as gym
 import numpy as np
 import torch
-from tensordict import TensorDictBase
-from torchrl.data import Binary, Bounded, Categorical, Composite
 from torchrl.envs import GymEnv, InitTracker, RewardSum, StepCounter, TransformedEnv
-from torchrl.envs.gym_like import BaseInfoDictReader
 
-from torchrl_aif.envs.torchrl_env import GoalObservation
+from torchrl_aif.envs.torchrl_env import GoalObservation, NavigationInfoReader
 
 __all__ = [
     "POINT_MASS_ENV_ID",
@@ -200,30 +197,12 @@ def register_point_mass() -> None:
 register_point_mass()
 
 
-class PointMassInfoReader(BaseInfoDictReader):
-    """Reads :class:`PointMassEnv`'s ``info`` into the tensordict with fixed specs: the keys
-    :func:`~torchrl_aif.evaluation.evaluate_policy` needs (``position`` float32 [2],
-    ``goal_index`` int64 [1], ``collision`` bool [1], ``visited`` bool [n_goals])."""
+class PointMassInfoReader(NavigationInfoReader):
+    """:class:`~torchrl_aif.envs.torchrl_env.NavigationInfoReader` for :class:`PointMassEnv`:
+    positions in ``[-size, size]^2``, ``n_goals`` goal discs."""
 
     def __init__(self, size: float, n_goals: int, device=None):
-        self._info_spec = Composite(
-            position=Bounded(-size, size, shape=(2,), dtype=torch.float32, device=device),
-            goal_index=Categorical(n_goals, shape=(1,), dtype=torch.int64, device=device),
-            collision=Binary(1, dtype=torch.bool, device=device),
-            visited=Binary(n_goals, dtype=torch.bool, device=device),
-            shape=(), device=device,
-        )
-
-    def __call__(self, info_dict: dict, tensordict: TensorDictBase) -> TensorDictBase:
-        tensordict.set("position", torch.as_tensor(info_dict["position"], dtype=torch.float32))
-        tensordict.set("goal_index", torch.tensor([info_dict["goal_index"]], dtype=torch.int64))
-        tensordict.set("collision", torch.tensor([bool(info_dict["collision"])]))
-        tensordict.set("visited", torch.as_tensor(info_dict["visited"], dtype=torch.bool))
-        return tensordict
-
-    @property
-    def info_spec(self) -> Composite:
-        return self._info_spec
+        super().__init__((-size, size, -size, size), n_goals, device=device)
 
 
 def unwrap_point_mass(env) -> PointMassEnv:

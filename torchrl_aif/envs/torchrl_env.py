@@ -57,18 +57,20 @@ from torchrl_aif.envs.registration import MAZE_ENV_ID, register_maze
 __all__ = ["GoalObservation", "MazeEnvFactory", "MazeInfoReader", "make_maze_env", "unwrap_maze"]
 
 
-class MazeInfoReader(BaseInfoDictReader):
-    """Reads :class:`MazeEnv`'s ``info`` (position, goal index, collision, visited) into the
-    tensordict, with fixed specs; the goal's name is left out (strings have no spec).
+class NavigationInfoReader(BaseInfoDictReader):
+    """Reads a navigation env's ``info`` (``position``, ``goal_index``, ``collision``,
+    ``visited``) into the tensordict with fixed specs: the keys
+    :func:`~torchrl_aif.evaluation.evaluate_policy` needs. String entries (the goal's name) are
+    left out (strings have no spec).
 
     Args:
-        layout (MazeLayout): the env's layout (arena bounds and number of goals set the specs).
+        bounds (tuple): ``(xmin, xmax, ymin, ymax)`` of the position.
+        n_goals (int): number of goal areas (size of ``visited``, range of ``goal_index``).
         device (torch.device or str, optional): the env's device, for the specs.
     """
 
-    def __init__(self, layout: MazeLayout, device=None):
-        xmin, xmax, ymin, ymax = layout.arena
-        n_goals = len(layout.goals)
+    def __init__(self, bounds, n_goals: int, device=None):
+        xmin, xmax, ymin, ymax = bounds
         self._info_spec = Composite(
             position=Bounded(
                 low=torch.tensor([xmin, ymin]),
@@ -94,6 +96,17 @@ class MazeInfoReader(BaseInfoDictReader):
     @property
     def info_spec(self) -> Composite:
         return self._info_spec
+
+
+class MazeInfoReader(NavigationInfoReader):
+    """:class:`NavigationInfoReader` for :class:`MazeEnv`: bounds and goals from its layout.
+
+    Args:
+        layout (MazeLayout): the env's layout. device (torch.device or str, optional).
+    """
+
+    def __init__(self, layout: MazeLayout, device=None):
+        super().__init__(layout.arena, len(layout.goals), device=device)
 
 
 def unwrap_maze(env) -> MazeEnv:
