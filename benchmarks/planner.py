@@ -23,10 +23,11 @@ each step (a decoder batch of ``16 * envs``), the reading most favourable to it.
 
     python benchmarks/planner.py                      # the paper's 1000 iterations (slow)
     python benchmarks/planner.py --iterations 20      # quick; the ratios keep their meaning
-    python benchmarks/planner.py --checkpoint run/checkpoint.pt --json planner.json
+    python benchmarks/planner.py --checkpoint runs/paper-seed0 --json planner.json
     python benchmarks/planner.py --iterations 10 --envs 1 --profile
 
-A checkpoint holds ``{"agent": state_dict}`` with the world model's keys prefixed
+``--checkpoint`` is a training run directory (its latest checkpoint is used) or a state file
+holding ``{"agent": state_dict}`` with the world model's keys prefixed
 ``world_model.``; its sizes are read from the weights. Without one, the maze default
 ``VariationalRNN.for_pixels(z_dim=16, hidden_size=256, embed_size=256)`` with random weights
 is timed (the cost does not depend on the weights).
@@ -50,6 +51,7 @@ from torch.utils.flop_counter import FlopCounterMode
 
 from torchrl_aif.modules import VariationalRNN, gaussian_kl
 from torchrl_aif.planners import ActiveInferencePlanner
+from torchrl_aif.planners.active_inference import _functional_objective
 
 
 # --- the baseline ------------------------------------------------------------------------------
@@ -113,7 +115,12 @@ def naive_plan(world_model, h, c, observation, goal, a_mu, a_sigma, a_c, iterati
 def load_world_model(checkpoint: str | None) -> VariationalRNN:
     if checkpoint is None:
         return VariationalRNN.for_pixels(z_dim=16, hidden_size=256, embed_size=256)
-    state = torch.load(checkpoint, map_location="cpu", weights_only=False)["agent"]
+    if os.path.isdir(checkpoint):  # a training run directory: its latest checkpoint
+        from torchrl_aif.utils import CheckpointManager
+
+        state = CheckpointManager(checkpoint).load()["agent"]
+    else:
+        state = torch.load(checkpoint, map_location="cpu", weights_only=False)["agent"]
     state = {k[len("world_model."):]: v for k, v in state.items()
              if k.startswith("world_model.")}
     channels = state["encoder.convs.0.weight"].shape[1]
@@ -184,9 +191,9 @@ def iteration_flops(planner, td):
     from torchrl_aif.planners import plan_targets
 
     targets = plan_targets(obs, goal, planner.horizon)
-    objective = planner._objective_fn()
+    params = planner._frozen_params()
     with FlopCounterMode(display=False) as counter, torch.enable_grad():
-        fe = objective(theta, td["h"], td["c"], targets)
+        fe = _functional_objective(planner.objective, params, theta, td["h"], td["c"], targets)
         fe.sum().backward()  # reaches the plan only: the objective's weights are detached
     return counter.get_total_flops()
 

@@ -58,6 +58,10 @@ class PlannerConfig:
     decay: float = 0.9
     warm_start: bool = False
     early_stop: bool = False
+    early_stop_window: int = 50
+    early_stop_rtol: float = 1e-3
+    prior_init_fraction: float = 0.0  # share of candidates started at the habitual plan
+    compile: bool = False
 
 
 @dataclass(frozen=True)
@@ -78,7 +82,9 @@ def make_planner(world_model, p: PlannerConfig):
     return ActiveInferencePlanner(world_model, horizon=p.horizon,
                                   num_candidates=p.num_candidates, iterations=p.iterations,
                                   lr=p.lr, decay=p.decay, warm_start=p.warm_start,
-                                  early_stop=p.early_stop)
+                                  early_stop=p.early_stop, early_stop_window=p.early_stop_window,
+                                  early_stop_rtol=p.early_stop_rtol,
+                                  prior_init_fraction=p.prior_init_fraction, compile=p.compile)
 
 
 def load_run(run_dir: Path):

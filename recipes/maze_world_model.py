@@ -14,6 +14,7 @@ Errors are Bernoulli NLL per observation element (baseline probabilities clipped
 ``world_model_predictions.png`` (actual vs reconstruction vs k-step predictions, all cameras).
 
     python recipes/maze_world_model.py train_frames=20000 updates=6000 run_dir=runs/wm
+    python recipes/maze_world_model.py load=runs/wm/world_model.pt updates=0 run_dir=runs/wm-eval
 """
 
 from __future__ import annotations
@@ -65,9 +66,11 @@ class Config:
     num_slices: int = 8
     slice_len: int = 16
     horizon: int = 8
+    prior_samples: int = 32
     log_every: int = 250
     max_steps: int = 40
     num_threads: int = 1
+    load: str = ""  # a world_model.pt to start from (with updates=0: evaluate it only)
 
 
 def make_env(max_steps: int, hidden: int):
@@ -99,7 +102,7 @@ def bce(p, x):
 
 
 @torch.no_grad()
-def evaluate(world_model, episodes, mean_frame, horizon: int):
+def evaluate(world_model, episodes, mean_frame, horizon: int, samples: int = 32):
     rec = {"model": [], "copy_last": [], "mean_frame": []}
     rec_mse = {k: [] for k in rec}
     pred = {k: {s: [] for s in range(1, horizon + 1)} for k in ("bce", "mse")}
@@ -120,9 +123,11 @@ def evaluate(world_model, episodes, mean_frame, horizon: int):
         rec_mse["mean_frame"].append((mean_frame - x).pow(2).mean(dim=(1, 2, 3)))
         for t in range(T - 1):
             k_max = min(horizon, T - 1 - t)
-            # Average of 8 prior samples: the model's predictive mean of the future frames.
-            h = out.h[0, t].expand(8, -1)
-            c = out.c[0, t].expand(8, -1)
+            # The model's predictive distribution of x_{t+k} is a mixture over prior samples
+            # of z; for a Bernoulli decoder its marginal is Bernoulli(mean probability), so the
+            # average of `samples` prior rollouts is a Monte Carlo estimate of that marginal.
+            h = out.h[0, t].expand(samples, -1)
+            c = out.c[0, t].expand(samples, -1)
             _, params = world_model.imagine(h, c, horizon=k_max, sample=True)
             future = world_model.decoder.mean(params).mean(0)  # [k, C, H, W]
             for k in range(1, k_max + 1):
@@ -191,6 +196,8 @@ def main(argv):
     probe.close()
     world_model = VariationalRNN.for_pixels(obs_shape, z_dim=cfg.z_dim, hidden_size=cfg.hidden_size,
                                             embed_size=cfg.embed_size)
+    if cfg.load:
+        world_model.load_state_dict(torch.load(cfg.load, map_location="cpu")["world_model"])
     t0 = time.perf_counter()
     train = collect(cfg, world_model, cfg.train_frames, cfg.seed)
     test = split_episodes(collect(cfg, world_model, cfg.test_episodes * cfg.max_steps,
@@ -220,7 +227,7 @@ def main(argv):
               "train_seconds": train_s,
               "free_energy_curve": [float(np.mean([c[0] for c in curve[i:i + cfg.log_every]]))
                                     for i in range(0, len(curve), cfg.log_every)],
-              **evaluate(world_model, test, mean_frame, cfg.horizon)}
+              **evaluate(world_model, test, mean_frame, cfg.horizon, cfg.prior_samples)}
     (run_dir / "world_model_report.json").write_text(json.dumps(report, indent=2))
     torch.save({"world_model": world_model.state_dict(), "config": dataclasses.asdict(cfg)},
                run_dir / "world_model.pt")

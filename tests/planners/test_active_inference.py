@@ -258,12 +258,33 @@ def test_warm_start_shifts_each_envs_plans_by_one_step_and_restarts_new_episodes
     _plan(planner, _td(model, (2,)))
     previous = planner.objective.split(planner._previous_plan)
     is_init = torch.tensor([False, True])
-    start = planner.objective.split(planner._initial_plan(2, is_init, "cpu", torch.float32))
+    zeros = torch.zeros(2, model.hidden_size)
+    start = planner.objective.split(planner._initial_plan(zeros, zeros, is_init))
     for old, new in zip(previous[:2], start[:2], strict=True):  # A^mu, A^sigma
         assert torch.equal(new[0, :, :-1], old[0, :, 1:])  # the old tau becomes tau - 1
         assert not torch.allclose(new[1, :, :-1], old[1, :, 1:])  # env 1: a fresh draw
     assert torch.equal(start[2][0, :, :-1], previous[2][0, :, 1:])  # A^c
     assert torch.equal(start[2][1], torch.zeros(3, 4))
+
+
+def test_prior_init_starts_that_share_of_candidates_at_the_habitual_plan():
+    model = _vector_model()
+    planner = ActiveInferencePlanner(model, horizon=3, num_candidates=4, iterations=1,
+                                     prior_init_fraction=0.5, prior_init_std=0.0)
+    h, c = torch.randn(2, model.hidden_size), torch.randn(2, model.hidden_size)
+    a_mu, _, _ = planner.objective.split(planner._initial_plan(h, c, torch.zeros(2, 1).bool()))
+    with torch.no_grad():  # the prior-mean rollout, written out
+        h_t, c_t, expected = h, c, []
+        for _ in range(4):
+            loc, _ = model.prior(h_t)
+            expected.append(loc)
+            h_t, c_t = model.rnn(loc, h_t, c_t)
+    expected = torch.stack(expected, 1)  # [E, N + 1, z]
+    for k in (0, 1):  # the first half: z = tanh(A^mu) is the habitual plan
+        torch.testing.assert_close(torch.tanh(a_mu[:, k]), expected, atol=1e-5, rtol=0)
+    assert (torch.tanh(a_mu[:, 2:]) - expected.unsqueeze(1)).abs().max() > 0.1  # random
+    with pytest.raises(ValueError, match="prior_init_fraction"):
+        ActiveInferencePlanner(model, prior_init_fraction=1.5)
 
 
 def test_early_stop_ends_when_the_best_free_energy_stalls():

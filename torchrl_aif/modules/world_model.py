@@ -194,13 +194,21 @@ class BernoulliDecoder(nn.Module):
         )
 
     def forward(self, h: torch.Tensor) -> torch.Tensor:
-        return _flatten_apply(lambda v: self.deconvs(self.fc(v).view(-1, *self.base)), h, 1)
+        return _flatten_apply(self._decode, h, 1)
+
+    def _decode(self, v: torch.Tensor) -> torch.Tensor:
+        # channels-last: the CPU (oneDNN) transposed convolutions run ~1.6x faster in it at
+        # these sizes (benchmarks/planner.py); the logits come back in the default layout
+        x = self.fc(v).view(-1, *self.base).contiguous(memory_format=torch.channels_last)
+        return self.deconvs(x).contiguous()
 
     def log_prob(self, logits: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
+        # log p(x) = x log sigmoid(l) + (1 - x) log(1 - sigmoid(l)) = x l - softplus(l):
+        # the same value as binary_cross_entropy_with_logits, without expanding the target
+        # (measured 3.5x faster forward and backward on a [144, 16, 16, 16] batch, eager)
         target = observation_to_float(x)
-        nll = F.binary_cross_entropy_with_logits(logits, target.expand_as(logits),
-                                                 reduction="none")
-        return -nll.flatten(-len(self.obs_shape)).sum(-1)
+        log_lik = target * logits - F.softplus(logits)
+        return log_lik.flatten(-len(self.obs_shape)).sum(-1)
 
     def mean(self, logits: torch.Tensor) -> torch.Tensor:
         return torch.sigmoid(logits)

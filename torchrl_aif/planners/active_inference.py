@@ -211,6 +211,21 @@ def _functional_objective(module, params, theta, h, c, targets):
     return torch.func.functional_call(module, params, (theta, h, c, targets))
 
 
+def _functional_step(module, params, theta, square_avg, h, c, targets, lr, decay, eps):
+    """One RMSProp step on the plan, written functionally so that ``torch.compile`` fuses the
+    forward pass, its gradient and the update into one graph; the same arithmetic as
+    :meth:`ActiveInferencePlanner._eager_step`."""
+
+    def total(theta):
+        free_energy = _functional_objective(module, params, theta, h, c, targets)
+        return free_energy.sum(), free_energy
+
+    grad, free_energy = torch.func.grad(total, has_aux=True)(theta)
+    square_avg = square_avg * decay + grad * grad * (1 - decay)
+    theta = theta - lr * grad / (square_avg.sqrt() + eps)
+    return theta, square_avg, free_energy
+
+
 class ActiveInferencePlanner(LatentPlannerBase):
     """Goal-directed latents by active inference (error regression), Han, Doya & Tani,
     "Goal-Directed Planning by Reinforcement Learning and Active Inference", Sect. 2.4, Eq. (6)
@@ -268,6 +283,11 @@ class ActiveInferencePlanner(LatentPlannerBase):
         init_mu_std (float, optional): std of the random ``A^mu``. Default: 1.0.
         init_sigma_mean (float, optional): mean of the random ``A^sigma``. Default: 0.0.
         init_sigma_std (float, optional): std of the random ``A^sigma``. Default: 1.0.
+        prior_init_fraction (float, optional): share of the candidates whose ``A^mu`` starts
+            at the habitual plan instead (``atanh`` of the prior means along the rollout that
+            feeds each prior mean back, plus ``N(0, prior_init_std^2)``); the others stay
+            random. 0 is the paper's. Default: 0.0.
+        prior_init_std (float, optional): Default: 0.3.
         warm_start (bool, optional): start each env's candidates from its previous call's
             plans shifted by one step (the new last step drawn afresh; envs with ``is_init``
             and a changed batch start afresh). Off in the paper. Default: ``False``.
@@ -276,10 +296,11 @@ class ActiveInferencePlanner(LatentPlannerBase):
             magnitude. Default: ``False``.
         early_stop_window (int, optional): Default: 50.
         early_stop_rtol (float, optional): Default: 1e-3.
-        compile (bool, optional): run the objective through ``torch.compile`` (falls back to
-            eager, with a warning, where compilation fails). The first call for each number of
-            envs compiles (tens of seconds on a small CPU); the same plan up to rounding.
-            Default: ``False``.
+        compile (bool, optional): run each iteration (the free energy, its gradient by
+            ``torch.func.grad`` and the RMSProp update) as one ``torch.compile``d graph; falls
+            back to eager, with a warning, where compilation fails. The first call for each
+            number of envs compiles (about a minute on a small CPU); the same plan up to
+            float rounding. Default: ``False``.
         goal (torch.Tensor, optional): a fixed goal observation ``[*obs]`` or ``[*batch,
             *obs]`` to use instead of reading ``goal_key``. Default: ``None``.
         observation_key (NestedKey, optional): ``x_t``. Default: ``"observation"``.
@@ -342,6 +363,8 @@ class ActiveInferencePlanner(LatentPlannerBase):
         init_mu_std: float = 1.0,
         init_sigma_mean: float = 0.0,
         init_sigma_std: float = 1.0,
+        prior_init_fraction: float = 0.0,
+        prior_init_std: float = 0.3,
         warm_start: bool = False,
         early_stop: bool = False,
         early_stop_window: int = 50,
@@ -360,6 +383,11 @@ class ActiveInferencePlanner(LatentPlannerBase):
         self.lr, self.decay, self.eps = float(lr), float(decay), float(eps)
         self.init_mu_std, self.init_sigma_mean = float(init_mu_std), float(init_sigma_mean)
         self.init_sigma_std = float(init_sigma_std)
+        if not 0.0 <= prior_init_fraction <= 1.0 or prior_init_std < 0:
+            raise ValueError("need prior_init_fraction in [0, 1] and prior_init_std >= 0, got "
+                             f"{prior_init_fraction}, {prior_init_std}")
+        self.prior_init_fraction, self.prior_init_std = (float(prior_init_fraction),
+                                                         float(prior_init_std))
         self.warm_start, self.early_stop = bool(warm_start), bool(early_stop)
         self.early_stop_window, self.early_stop_rtol = int(early_stop_window), early_stop_rtol
         # not a registered submodule: the world model's weights appear once in state_dict()
@@ -382,8 +410,26 @@ class ActiveInferencePlanner(LatentPlannerBase):
         a_c = torch.zeros(*shape, self.horizon, device=device, dtype=dtype)
         return torch.cat([a_mu, a_sigma, a_c], -1)
 
-    def _initial_plan(self, n_env, is_init, device, dtype):
+    @torch.no_grad()
+    def _prior_rollout(self, h, c):
+        """``A^mu`` of the habitual plan: ``atanh`` of the prior means along the rollout that
+        feeds each prior mean back into the LSTM, from ``h_{t-2}``; ``[E, (N + 1) * z_dim]``."""
+        wm, h_t, c_t, locs = self.world_model, h, c, []
+        for _ in range(self.horizon + 1):
+            loc, _ = wm.prior(h_t)
+            locs.append(loc)
+            h_t, c_t = wm.rnn(loc, h_t, c_t)
+        return torch.atanh(torch.stack(locs, -2).clamp(-0.999, 0.999)).flatten(-2)
+
+    def _initial_plan(self, h, c, is_init):
+        n_env, device, dtype = h.shape[0], h.device, h.dtype
         theta = self._random_plan((n_env, self.num_candidates), device, dtype)
+        n_prior = round(self.prior_init_fraction * self.num_candidates)
+        if n_prior:
+            n = (self.horizon + 1) * self.world_model.z_dim
+            habitual = self._prior_rollout(h, c).unsqueeze(1)
+            noise = torch.randn(n_env, n_prior, n, device=device, dtype=dtype)
+            theta[:, :n_prior, :n] = habitual + self.prior_init_std * noise
         prev = self._previous_plan
         if not self.warm_start or prev is None or prev.shape != theta.shape:
             return theta
@@ -396,52 +442,59 @@ class ActiveInferencePlanner(LatentPlannerBase):
                              torch.cat([a_c[..., 1:], f_c[..., -1:]], -1)], -1)
         return torch.where(is_init.view(-1, 1, 1), theta, shifted)
 
-    def _objective_fn(self):
-        """``theta -> F`` with the current weights, detached (no weight gradients exist)."""
-        module = self.objective
+    def _frozen_params(self) -> dict[str, torch.Tensor]:
+        """The world model's current weights, detached: no weight gradient is ever built."""
+        world_model = self.objective.world_model
         params = {f"world_model.{name}": p.detach()
-                  for name, p in module.world_model.named_parameters()}
-        params.update({f"world_model.{name}": b
-                       for name, b in module.world_model.named_buffers()})
+                  for name, p in world_model.named_parameters()}
+        params.update({f"world_model.{name}": b for name, b in world_model.named_buffers()})
+        return params
 
-        def eager(theta, h, c, targets):
-            return _functional_objective(module, params, theta, h, c, targets)
+    def _eager_step(self, params, theta, square_avg, h, c, targets):
+        """One RMSProp step on the plan (``theta`` updated in place); returns ``F`` before it."""
+        with torch.enable_grad():
+            theta.requires_grad_(True)
+            free_energy = _functional_objective(self.objective, params, theta, h, c, targets)
+            with record_function("ActiveInferencePlanner/backward"):
+                (grad,) = torch.autograd.grad(free_energy.sum(), theta)
+        with torch.no_grad(), record_function("ActiveInferencePlanner/rmsprop"):
+            # torch.optim.RMSprop's update, on the plan only
+            square_avg.mul_(self.decay).addcmul_(grad, grad, value=1 - self.decay)
+            theta.addcdiv_(grad, square_avg.sqrt().add_(self.eps), value=-self.lr)
+        return theta.detach(), square_avg, free_energy.detach()
 
+    def _step_fn(self):
+        """The iteration: eager, or the whole of it (free energy, its gradient by
+        ``torch.func.grad`` and the RMSProp update) as one ``torch.compile``d graph."""
         if not self.compile:
-            return eager
+            return self._eager_step
         if self._compiled is None:
-            self._compiled = torch.compile(_functional_objective, dynamic=False)
+            self._compiled = torch.compile(_functional_step, dynamic=False)
         compiled = self._compiled
 
-        def guarded(theta, h, c, targets):
+        def guarded(params, theta, square_avg, h, c, targets):
             if self.compile:
                 try:
-                    return compiled(module, params, theta, h, c, targets)
+                    return compiled(self.objective, params, theta, square_avg, h, c, targets,
+                                    self.lr, self.decay, self.eps)
                 except Exception as err:  # no compiler or an unsupported backend: run eagerly
                     warnings.warn(f"torch.compile failed ({type(err).__name__}: {err}); "
                                   "planning eagerly", stacklevel=2)
                     self.compile = False
-            return eager(theta, h, c, targets)
+            return self._eager_step(params, theta, square_avg, h, c, targets)
 
         return guarded
 
     def _candidates(self, h, c, targets, is_init):
-        objective = self._objective_fn()
-        theta = self._initial_plan(h.shape[0], is_init, h.device, h.dtype).requires_grad_(True)
+        step, params = self._step_fn(), self._frozen_params()
+        theta = self._initial_plan(h, c, is_init)
         square_avg = torch.zeros_like(theta)
         best_history = []
         iterations = 0
-        with torch.enable_grad():
-            for iterations in range(1, self.iterations + 1):  # noqa: B007
-                free_energy = objective(theta, h, c, targets)
-                with record_function("ActiveInferencePlanner/backward"):
-                    (grad,) = torch.autograd.grad(free_energy.sum(), theta)
-                with torch.no_grad(), record_function("ActiveInferencePlanner/rmsprop"):
-                    # torch.optim.RMSprop's update, on the plan only
-                    square_avg.mul_(self.decay).addcmul_(grad, grad, value=1 - self.decay)
-                    theta.addcdiv_(grad, square_avg.sqrt().add_(self.eps), value=-self.lr)
-                if self.early_stop and self._converged(free_energy, best_history, iterations):
-                    break
+        for iterations in range(1, self.iterations + 1):  # noqa: B007
+            theta, square_avg, free_energy = step(params, theta, square_avg, h, c, targets)
+            if self.early_stop and self._converged(free_energy, best_history, iterations):
+                break
         theta = theta.detach()
         if self.warm_start:
             self._previous_plan = theta.clone()
