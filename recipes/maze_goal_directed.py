@@ -153,11 +153,13 @@ def main(argv):
     rows, results = {}, {"run": str(run_dir), "training_frames": frames,
                          "planner": dataclasses.asdict(cfg.planner), "episodes": cfg.episodes}
     if not cfg.skip_habitual:
-        summary, records = evaluate_policy(env, agent.policy(), cfg.episodes, cfg.seed)
+        summary, records = evaluate_policy(env, agent.policy(), cfg.episodes, cfg.seed,
+                                           progress="habitual")
         results["habitual"], rows["habitual"] = summary, records
         print("habitual:", json.dumps(json_safe(summary)))
     t0 = time.perf_counter()
-    summary, records = evaluate_policy(env, agent.policy(planner), cfg.episodes, cfg.seed)
+    summary, records = evaluate_policy(env, agent.policy(planner), cfg.episodes, cfg.seed,
+                                       progress="goal-directed")
     results["goal_directed"], rows["goal-directed"] = summary, records
     results["goal_directed_wall_seconds"] = time.perf_counter() - t0
     print("goal-directed:", json.dumps(json_safe(summary)))

@@ -17,6 +17,7 @@ import torch
 from tensordict import TensorDictBase
 from torchrl.envs import EnvBase
 from torchrl.envs.utils import ExplorationType, set_exploration_type
+from tqdm import tqdm
 
 __all__ = ["EpisodeRecord", "episode_record", "evaluate_policy", "summarize"]
 
@@ -91,13 +92,14 @@ def summarize(records: list[EpisodeRecord]) -> dict:
 
 
 def evaluate_policy(env: EnvBase, policy, num_episodes: int, seed: int = 0,
-                    max_steps: int | None = None, deterministic: bool = True
-                    ) -> tuple[dict, list[EpisodeRecord]]:
+                    max_steps: int | None = None, deterministic: bool = True,
+                    progress: str | None = None) -> tuple[dict, list[EpisodeRecord]]:
     """Play ``num_episodes`` episodes with ``policy`` from a freshly seeded env.
 
     The env is seeded once with ``seed``, so two policies evaluated with the same ``seed`` meet
     the same sequence of effective goals and start positions. Returns ``(summary, records)``;
-    ``seconds_per_step`` is the policy's wall time per env step (planning included).
+    ``seconds_per_step`` is the wall time per env step (the env's and the policy's, planning
+    included). ``progress``: a label to show a progress bar (episodes, success so far) under.
     """
     if num_episodes < 1:
         raise ValueError("num_episodes must be >= 1")
@@ -106,11 +108,16 @@ def evaluate_policy(env: EnvBase, policy, num_episodes: int, seed: int = 0,
     records = []
     mode = ExplorationType.DETERMINISTIC if deterministic else ExplorationType.RANDOM
     with set_exploration_type(mode), torch.no_grad():
+        bar = tqdm(total=num_episodes, desc=progress, disable=progress is None, unit="ep")
         for _ in range(num_episodes):
             start = time.perf_counter()
             rollout = env.rollout(max_steps, policy, break_when_any_done=True)
             elapsed = time.perf_counter() - start
             records.append(episode_record(rollout, elapsed))
+            bar.update(1)
+            bar.set_postfix(success=f"{sum(r.success for r in records) / len(records):.2f}",
+                            wrong_first=sum(r.wrong_goal_first for r in records))
+        bar.close()
     return summarize(records), records
 
 
