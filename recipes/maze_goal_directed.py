@@ -61,6 +61,7 @@ class PlannerConfig:
     early_stop_window: int = 50
     early_stop_rtol: float = 1e-3
     prior_init_fraction: float = 0.0  # share of candidates started at the habitual plan
+    num_elites: int = 32  # CEM only
     compile: bool = False
 
 
@@ -78,7 +79,7 @@ class Config:
 def make_planner(world_model, p: PlannerConfig):
     if p.mode == "cem":
         return CEMLatentPlanner(world_model, horizon=p.horizon, population=p.num_candidates,
-                                generations=p.iterations)
+                                num_elites=p.num_elites, generations=p.iterations)
     return ActiveInferencePlanner(world_model, horizon=p.horizon,
                                   num_candidates=p.num_candidates, iterations=p.iterations,
                                   lr=p.lr, decay=p.decay, warm_start=p.warm_start,

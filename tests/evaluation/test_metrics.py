@@ -60,3 +60,19 @@ def test_summary_rates_and_means():
     assert math.isnan(summarize(recs[2:])["steps_to_success"])
     with pytest.raises(ValueError, match="no episodes"):
         summarize([])
+
+
+def test_planner_diagnostics_are_summed_per_episode_and_averaged_per_step():
+    a = _rollout(0, [[0, 0], [1, 0]], [0.0, 100.0], [False, False], True)
+    a["plan_free_energy"] = torch.tensor([10.0, 6.0])
+    a["plan_iterations"] = torch.tensor([100, 50])
+    b = _rollout(0, [[0, 0], [0, 0], [1, 0]], [0.0, 0.0, 100.0], [False] * 3, True)
+    b["plan_free_energy"] = torch.tensor([4.0, 4.0, 1.0])
+    b["plan_iterations"] = torch.tensor([30, 10, 10])
+    ra, rb = episode_record(a), episode_record(b)
+    assert (ra.plan_free_energy, ra.plan_iterations) == (16.0, 150)
+    s = summarize([ra, rb])
+    assert s["plan_free_energy_per_step"] == pytest.approx(25.0 / 5)
+    assert s["plan_iterations_per_step"] == pytest.approx(200 / 5)
+    habitual = summarize([episode_record(_rollout(0, [[1, 0]], [100.0], [False], True))])
+    assert "plan_free_energy_per_step" not in habitual

@@ -32,6 +32,10 @@ class EpisodeRecord:
     first_goal: int | None  # index of the first goal area entered, None if none
     positions: list = field(default_factory=list)  # [(x, y)] from the start to the last state
     planning_seconds: float = 0.0
+    # a planner's diagnostics, when the policy writes them: the chosen plans' free energy and
+    # the optimiser iterations, each summed over the episode's steps
+    plan_free_energy: float | None = None
+    plan_iterations: int | None = None
 
     @property
     def wrong_goal_first(self) -> bool:
@@ -53,6 +57,11 @@ def episode_record(rollout: TensorDictBase, wall_seconds: float = 0.0) -> Episod
         first_goal = int(hits[hits[:, 0] == step][0, 1])
     success = bool(terminated.any())
     positions = torch.cat([rollout.get("position")[:1], nxt.get("position")], 0)
+    keys = rollout.keys()
+    plan_fe = (float(rollout.get("plan_free_energy").sum()) if "plan_free_energy" in keys
+               else None)
+    plan_it = (int(rollout.get("plan_iterations").sum()) if "plan_iterations" in keys
+               else None)
     return EpisodeRecord(
         goal_index=int(rollout.get("goal_index").reshape(-1)[0]),
         success=success,
@@ -62,6 +71,8 @@ def episode_record(rollout: TensorDictBase, wall_seconds: float = 0.0) -> Episod
         first_goal=first_goal,
         positions=positions.tolist(),
         planning_seconds=wall_seconds,
+        plan_free_energy=plan_fe,
+        plan_iterations=plan_it,
     )
 
 
@@ -80,6 +91,14 @@ def summarize(records: list[EpisodeRecord]) -> dict:
     steps, steps_sem = mean_sem([r.steps for r in records if r.success])
     coll, coll_sem = mean_sem([r.collisions for r in records])
     total_steps = sum(r.steps for r in records)
+    planned = [r for r in records if r.plan_free_energy is not None]
+    plan = {}
+    if planned:
+        planned_steps = max(1, sum(r.steps for r in planned))
+        plan = {"plan_free_energy_per_step":
+                sum(r.plan_free_energy for r in planned) / planned_steps,
+                "plan_iterations_per_step":
+                sum(r.plan_iterations or 0 for r in planned) / planned_steps}
     return {
         "episodes": len(records),
         "success_rate": float(np.mean([r.success for r in records])),
@@ -88,6 +107,7 @@ def summarize(records: list[EpisodeRecord]) -> dict:
         "wrong_goal_first_rate": float(np.mean([r.wrong_goal_first for r in records])),
         "mean_return": float(np.mean([r.episode_return for r in records])),
         "seconds_per_step": sum(r.planning_seconds for r in records) / max(1, total_steps),
+        **plan,
     }
 
 
