@@ -298,6 +298,21 @@ def test_early_stop_ends_when_the_best_free_energy_stalls():
     assert _plan(never, _td(model))["plan_iterations"].item() == 12
 
 
+def test_compiled_iterations_choose_the_same_plan_as_eager_ones():
+    model = _pixel_model()
+    td = _td(model, (2,))
+    eager = _plan(ActiveInferencePlanner(model, horizon=3, num_candidates=4, iterations=5), td)
+    compiled = ActiveInferencePlanner(model, horizon=3, num_candidates=4, iterations=5,
+                                      compile=True)
+    with torch.no_grad():  # as in a collector
+        out = _plan(compiled, td)
+    assert compiled.compile, "torch.compile fell back to eager"
+    torch.testing.assert_close(out["z"], eager["z"], atol=1e-4, rtol=0)
+    torch.testing.assert_close(out["plan_free_energy"], eager["plan_free_energy"], rtol=1e-4,
+                               atol=0)
+    assert [n for n, p in model.named_parameters() if p.grad is not None] == []
+
+
 def test_compile_failure_falls_back_to_eager_planning(monkeypatch):
     model = _vector_model()
 
