@@ -1,0 +1,85 @@
+"""Inspect the planner's candidate plans at episode starts of a trained habitual run.
+
+For ``--starts`` episode starts whose effective goal is ``--goal``, runs the gradient planner
+once (from the start state, as at the first env step) and prints, for each of its candidate
+plans sorted by free energy: ``F``, the goal term, the KL terms, the expected steps ``l`` and
+the actor's first action (``2 tanh(mu)``, deterministic) if that plan's ``z_t`` were used. It
+shows whether the plans differ in how well they explain the goal, and whether the actor would
+follow them.
+
+    python scripts/planner_candidates.py runs/paper-seed0 --iterations 100 --lr 0.05
+    python scripts/planner_candidates.py runs/paper-seed0 --iterations 1000 --lr 0.005
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+import torch
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "recipes"))
+
+from maze_goal_directed import PlannerConfig, load_run, make_planner  # noqa: E402
+
+from torchrl_aif.modules.world_model import observation_to_float  # noqa: E402
+from torchrl_aif.planners.objective import (  # noqa: E402
+    expected_steps,
+    plan_free_energy,
+    plan_targets,
+)
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("run", help="a habitual training run directory")
+    parser.add_argument("--iterations", type=int, default=100)
+    parser.add_argument("--lr", type=float, default=0.05)
+    parser.add_argument("--prior-init-fraction", type=float, default=0.0)
+    parser.add_argument("--goal", type=int, default=0, help="goal index (0: south-east)")
+    parser.add_argument("--starts", type=int, default=4)
+    parser.add_argument("--seed", type=int, default=5)
+    args = parser.parse_args(argv)
+    torch.set_num_threads(1)
+    _, agent, env, frames = load_run(Path(args.run))
+    world_model, actor = agent.world_model, agent.actor
+    planner = make_planner(world_model, PlannerConfig(
+        iterations=args.iterations, lr=args.lr, prior_init_fraction=args.prior_init_fraction))
+    posterior, prior = list(agent.policy(planner).module)[:2]
+    print(f"{args.run} ({frames} frames), {args.iterations} iterations, lr {args.lr}")
+    env.set_seed(args.seed)
+    shown = 0
+    with torch.no_grad():
+        while shown < args.starts:
+            td = env.reset()
+            if int(td["goal_index"]) != args.goal:
+                continue
+            shown += 1
+            td = prior(posterior(td))  # the habitual z_t and the belief h_{t-1}
+            habitual, _ = world_model.rnn(td["z"][None], td["belief_h"][None],
+                                          td["belief_c"][None])
+            h = torch.zeros(1, world_model.hidden_size)  # h_{t-2} at an episode start
+            targets = plan_targets(observation_to_float(td["observation"])[None],
+                                   observation_to_float(td["goal_observation"])[None],
+                                   planner.horizon)
+            torch.manual_seed(args.seed)
+            z, scale, logits, _ = planner._candidates(h, h.clone(), targets,
+                                                      torch.ones(1, dtype=torch.bool))
+            fe = plan_free_energy(world_model, h, h.clone(), targets, z, scale, logits,
+                                  return_details=True)
+            feature, _ = world_model.rnn(z[0, :, 1], fe.belief[0][0], fe.belief[1][0])
+            action = 2 * torch.tanh(actor(feature)[0])
+            steps = expected_steps(fe.goal_weights)[0]
+            hab = (2 * torch.tanh(actor(habitual)[0])).reshape(-1).tolist()
+            print(f"start {[round(v, 2) for v in td['position'].tolist()]}, goal "
+                  f"{args.goal}; habitual first action ({hab[0]:+.2f}, {hab[1]:+.2f})")
+            for k in fe.total[0].argsort().tolist():
+                print(f"  F {fe.total[0, k]:8.1f}  goal NLL {fe.goal_nll[0, k]:8.1f}  "
+                      f"KL {fe.kl[0, k]:6.1f}  l {steps[k]:.2f}  first action "
+                      f"({action[k, 0]:+.2f}, {action[k, 1]:+.2f})")
+    env.close()
+
+
+if __name__ == "__main__":
+    main()
