@@ -65,6 +65,27 @@ def test_smoke_preset_runs_end_to_end_and_writes_its_outputs(tmp_path):
     assert state["updater"]["updates"] == (360 - 90) // 3
     assert json.loads((run_dir / "config.json").read_text())["collector"]["total_frames"] == 360
 
+    # The goal-directed recipe loads the run and plays both policies on the same episodes.
+    out_dir = tmp_path / "goal_directed"
+    out = subprocess.run(
+        [sys.executable, str(ROOT / "recipes" / "maze_goal_directed.py"), f"run={run_dir}",
+         "episodes=2", "planner.iterations=3", "planner.warm_start=true",
+         "planner.early_stop=true", "planner.early_stop_window=1", f"out_dir={out_dir}"],
+        capture_output=True, text=True, timeout=300, env=ENV, cwd=ROOT)
+    assert out.returncode == 0, out.stderr[-3000:]
+    result = json.loads((out_dir / "goal_directed.json").read_text())
+    assert result["training_frames"] == 360
+    for policy in ("habitual", "goal_directed"):
+        assert result[policy]["episodes"] == 2
+    assert 1 <= result["goal_directed"]["plan_iterations_per_step"] <= 3
+    assert "plan_free_energy_per_step" not in result["habitual"]
+    habitual, planned = result["records"]["habitual"], result["records"]["goal-directed"]
+    # same seeds: the same effective goals and start positions for both policies
+    assert [r["goal_index"] for r in habitual] == [r["goal_index"] for r in planned]
+    assert [r["positions"][0] for r in habitual] == [r["positions"][0] for r in planned]
+    for name in ("fig3c_trajectories.png", "fig3d_predictions.png"):
+        assert (out_dir / name).stat().st_size > 0, name
+
 
 def test_a_run_killed_with_sigkill_resumes_from_its_last_checkpoint(tmp_path):
     run_dir = tmp_path / "killed"
