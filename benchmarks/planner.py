@@ -52,6 +52,7 @@ from torch.utils.flop_counter import FlopCounterMode
 from torchrl_aif.modules import VariationalRNN, gaussian_kl
 from torchrl_aif.planners import ActiveInferencePlanner
 from torchrl_aif.planners.active_inference import _functional_objective
+from torchrl_aif.utils import CheckpointManager
 
 
 # --- the baseline ------------------------------------------------------------------------------
@@ -116,8 +117,6 @@ def load_world_model(checkpoint: str | None) -> VariationalRNN:
     if checkpoint is None:
         return VariationalRNN.for_pixels(z_dim=16, hidden_size=256, embed_size=256)
     if os.path.isdir(checkpoint):  # a training run directory: its latest checkpoint
-        from torchrl_aif.utils import CheckpointManager
-
         state = CheckpointManager(checkpoint).load()["agent"]
     else:
         state = torch.load(checkpoint, map_location="cpu", weights_only=False)["agent"]

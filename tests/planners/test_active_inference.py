@@ -26,15 +26,6 @@ from torchrl_aif.planners import (
 HIDDEN = 16
 
 
-@pytest.fixture(autouse=True, scope="module")
-def _one_thread():
-    # the models here are tiny: handing their ops to a second thread costs more than it saves
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
-
-
 def _vector_model():
     torch.manual_seed(0)
     return VariationalRNN.for_vectors(3, z_dim=2, hidden_size=HIDDEN, embed_size=16)

@@ -8,14 +8,6 @@ from torchrl_aif.planners import ActiveInferencePlanner, CEMLatentPlanner
 HIDDEN = 16
 
 
-@pytest.fixture(autouse=True, scope="module")
-def _one_thread():
-    threads = torch.get_num_threads()  # tiny models: a second thread costs more than it saves
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
-
-
 def _model():
     torch.manual_seed(0)
     return VariationalRNN.for_vectors(3, z_dim=2, hidden_size=HIDDEN, embed_size=16)

@@ -60,7 +60,7 @@ import numpy as np
 import torch
 from torchrl.envs import GymEnv, InitTracker, RewardSum, StepCounter, TransformedEnv
 
-from torchrl_aif.envs.torchrl_env import GoalObservation, NavigationInfoReader
+from torchrl_aif.envs.torchrl_env import GoalObservation, NavigationInfoReader, unwrap_gym_env
 
 __all__ = [
     "POINT_MASS_ENV_ID",
@@ -207,11 +207,7 @@ class PointMassInfoReader(NavigationInfoReader):
 
 def unwrap_point_mass(env) -> PointMassEnv:
     """The :class:`PointMassEnv` inside a TorchRL env built by :func:`make_point_mass_env`."""
-    base = env.base_env if isinstance(env, TransformedEnv) else env
-    inner = base._env.unwrapped if isinstance(base, GymEnv) else None
-    if not isinstance(inner, PointMassEnv):
-        raise ValueError(f"{type(env).__name__} does not wrap a single PointMassEnv")
-    return inner
+    return unwrap_gym_env(env, PointMassEnv)
 
 
 def make_point_mass_env(goal_observation: bool = False, seed: int | None = None, device="cpu",

@@ -109,13 +109,19 @@ class MazeInfoReader(NavigationInfoReader):
         super().__init__(layout.arena, len(layout.goals), device=device)
 
 
+def unwrap_gym_env(env, env_class: type):
+    """The ``env_class`` instance inside a TorchRL env built on one ``GymEnv`` (or that
+    ``GymEnv`` itself); ``ValueError`` when there is none (a batched env, another env)."""
+    base = env.base_env if isinstance(env, TransformedEnv) else env
+    inner = base._env.unwrapped if isinstance(base, GymEnv) else None
+    if not isinstance(inner, env_class):
+        raise ValueError(f"{type(env).__name__} does not wrap a single {env_class.__name__}")
+    return inner
+
+
 def unwrap_maze(env) -> MazeEnv:
     """The :class:`MazeEnv` inside a TorchRL env built by :func:`make_maze_env` (or its base)."""
-    base = env.base_env if isinstance(env, TransformedEnv) else env
-    maze = base._env.unwrapped if isinstance(base, GymEnv) else None
-    if not isinstance(maze, MazeEnv):
-        raise ValueError(f"{type(env).__name__} does not wrap a single MazeEnv")
-    return maze
+    return unwrap_gym_env(env, MazeEnv)
 
 
 def make_maze_env(

@@ -91,14 +91,12 @@ def summarize(records: list[EpisodeRecord]) -> dict:
     steps, steps_sem = mean_sem([r.steps for r in records if r.success])
     coll, coll_sem = mean_sem([r.collisions for r in records])
     total_steps = sum(r.steps for r in records)
-    planned = [r for r in records if r.plan_free_energy is not None]
     plan = {}
-    if planned:
-        planned_steps = max(1, sum(r.steps for r in planned))
-        plan = {"plan_free_energy_per_step":
-                sum(r.plan_free_energy for r in planned) / planned_steps,
-                "plan_iterations_per_step":
-                sum(r.plan_iterations or 0 for r in planned) / planned_steps}
+    for name in ("plan_free_energy", "plan_iterations"):  # per step of the episodes that have it
+        have = [r for r in records if getattr(r, name) is not None]
+        if have:
+            plan[f"{name}_per_step"] = (sum(getattr(r, name) for r in have)
+                                        / max(1, sum(r.steps for r in have)))
     return {
         "episodes": len(records),
         "success_rate": float(np.mean([r.success for r in records])),

@@ -414,11 +414,10 @@ class ActiveInferencePlanner(LatentPlannerBase):
     def _prior_rollout(self, h, c):
         """``A^mu`` of the habitual plan: ``atanh`` of the prior means along the rollout that
         feeds each prior mean back into the LSTM, from ``h_{t-2}``; ``[E, (N + 1) * z_dim]``."""
-        wm, h_t, c_t, locs = self.world_model, h, c, []
+        h_t, c_t, locs = h, c, []
         for _ in range(self.horizon + 1):
-            loc, _ = wm.prior(h_t)
+            h_t, c_t, loc, *_ = self.world_model.prior_step(h_t, c_t, sample=False)
             locs.append(loc)
-            h_t, c_t = wm.rnn(loc, h_t, c_t)
         return torch.atanh(torch.stack(locs, -2).clamp(-0.999, 0.999)).flatten(-2)
 
     def _initial_plan(self, h, c, is_init):
