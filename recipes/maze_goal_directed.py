@@ -61,6 +61,7 @@ class PlannerConfig:
     early_stop_window: int = 50
     early_stop_rtol: float = 1e-3
     prior_init_fraction: float = 0.0  # share of candidates started at the habitual plan
+    goal_weight: float = 1.0  # beta on the goal term of F; 1 is Eq. (6)
     num_elites: int = 32  # CEM only
     compile: bool = False
 
@@ -79,13 +80,15 @@ class Config:
 def make_planner(world_model, p: PlannerConfig):
     if p.mode == "cem":
         return CEMLatentPlanner(world_model, horizon=p.horizon, population=p.num_candidates,
-                                num_elites=p.num_elites, generations=p.iterations)
+                                num_elites=p.num_elites, generations=p.iterations,
+                                goal_weight=p.goal_weight)
     return ActiveInferencePlanner(world_model, horizon=p.horizon,
                                   num_candidates=p.num_candidates, iterations=p.iterations,
                                   lr=p.lr, decay=p.decay, warm_start=p.warm_start,
                                   early_stop=p.early_stop, early_stop_window=p.early_stop_window,
                                   early_stop_rtol=p.early_stop_rtol,
-                                  prior_init_fraction=p.prior_init_fraction, compile=p.compile)
+                                  prior_init_fraction=p.prior_init_fraction,
+                                  goal_weight=p.goal_weight, compile=p.compile)
 
 
 def load_run(run_dir: Path):

@@ -37,6 +37,8 @@ def main(argv=None):
     parser.add_argument("--iterations", type=int, default=100)
     parser.add_argument("--lr", type=float, default=0.05)
     parser.add_argument("--prior-init-fraction", type=float, default=0.0)
+    parser.add_argument("--goal-weight", type=float, default=1.0,
+                        help="beta on the goal term of F (1: Eq. (6))")
     parser.add_argument("--goal", type=int, default=0, help="goal index (0: south-east)")
     parser.add_argument("--starts", type=int, default=4)
     parser.add_argument("--seed", type=int, default=5)
@@ -45,9 +47,11 @@ def main(argv=None):
     _, agent, env, frames = load_run(Path(args.run))
     world_model, actor = agent.world_model, agent.actor
     planner = make_planner(world_model, PlannerConfig(
-        iterations=args.iterations, lr=args.lr, prior_init_fraction=args.prior_init_fraction))
+        iterations=args.iterations, lr=args.lr, prior_init_fraction=args.prior_init_fraction,
+        goal_weight=args.goal_weight))
     posterior, prior = list(agent.policy(planner).module)[:2]
-    print(f"{args.run} ({frames} frames), {args.iterations} iterations, lr {args.lr}")
+    print(f"{args.run} ({frames} frames), {args.iterations} iterations, lr {args.lr}, "
+          f"goal weight {args.goal_weight}")
     env.set_seed(args.seed)
     shown = 0
     with torch.no_grad():
@@ -67,7 +71,7 @@ def main(argv=None):
             z, scale, logits, _ = planner._candidates(h, h.clone(), targets,
                                                       torch.ones(1, dtype=torch.bool))
             fe = plan_free_energy(world_model, h, h.clone(), targets, z, scale, logits,
-                                  return_details=True)
+                                  return_details=True, goal_weight=args.goal_weight)
             feature, _ = world_model.rnn(z[0, :, 1], fe.belief[0][0], fe.belief[1][0])
             action = 2 * torch.tanh(actor(feature)[0])
             steps = expected_steps(fe.goal_weights)[0]

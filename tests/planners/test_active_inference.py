@@ -119,6 +119,34 @@ def test_decoding_in_chunks_gives_the_same_free_energy_and_predictions():
             assert torch.allclose(chunked.decoder_params, whole.decoder_params, atol=1e-6)
 
 
+def test_goal_weight_multiplies_only_the_goal_term():
+    model = _vector_model()
+    torch.manual_seed(6)
+    h, c = torch.randn(2, HIDDEN), torch.randn(2, HIDDEN)
+    targets = plan_targets(torch.randn(2, 3), torch.randn(2, 3), 3)
+    z, scale = torch.rand(2, 4, 4, model.z_dim) * 2 - 1, torch.rand(2, 4, 4, model.z_dim) + 0.1
+    logits = torch.randn(2, 4, 3)
+    with torch.no_grad():
+        one = plan_free_energy(model, h, c, targets, z, scale, logits)
+        three = plan_free_energy(model, h, c, targets, z, scale, logits, goal_weight=3.0)
+    assert torch.equal(three.kl, one.kl) and torch.equal(three.goal_nll, one.goal_nll)
+    assert torch.allclose(three.total, one.kl + one.observation_nll + 3.0 * one.goal_nll)
+    assert torch.allclose(three.total - one.total, 2.0 * one.goal_nll)
+
+
+def test_a_larger_goal_weight_trades_prior_fit_for_a_better_explained_goal():
+    model = _vector_model()
+    with torch.no_grad():  # make the predictions depend on z enough for the trade-off to show
+        model.rnn.cell.weight_ih.mul_(8.0)
+        model.decoder.net[-1].weight.mul_(4.0)
+    td = _td(model, (3,))
+    plans = {w: _plan(ActiveInferencePlanner(model, iterations=80, lr=0.05, goal_weight=w), td)
+             for w in (1.0, 10.0)}
+    # the written free energy is the weighted one; its goal term is reported unweighted
+    assert (plans[10.0]["plan_free_energy"] > plans[1.0]["plan_free_energy"]).all()
+    assert (plans[10.0]["plan_goal_nll"] < plans[1.0]["plan_goal_nll"] - 0.1).all()
+
+
 def test_expected_steps_of_one_hot_and_uniform_weights():
     n = 8
     one_hot = torch.eye(n)  # c concentrated on tau: l = tau + 1
@@ -357,7 +385,8 @@ def test_a_pixel_goal_must_match_the_observation_shape_and_be_uint8_or_float():
 
 @pytest.mark.parametrize("kwargs", [
     {"horizon": 0}, {"num_candidates": 0}, {"iterations": 0}, {"keep_fraction": 0.0},
-    {"keep_fraction": 1.5}, {"lr": 0.0}, {"decay": 1.0},
+    {"keep_fraction": 1.5}, {"lr": 0.0}, {"decay": 1.0}, {"goal_weight": 0.0},
+    {"goal_weight": -1.0}, {"goal_weight": math.nan},
 ])
 def test_invalid_settings_raise_value_errors(kwargs):
     name = next(iter(kwargs))

@@ -58,7 +58,7 @@ def test_cem_writes_the_same_keys_as_the_gradient_planner():
 
 @pytest.mark.parametrize("kwargs", [
     {"population": 0}, {"num_elites": 0}, {"generations": 0}, {"smoothing": 1.0},
-    {"horizon": 0}, {"keep_fraction": 0.0},
+    {"horizon": 0}, {"keep_fraction": 0.0}, {"goal_weight": 0.0},
 ])
 def test_cem_invalid_settings_raise_value_errors(kwargs):
     with pytest.raises(ValueError, match=next(iter(kwargs))):

@@ -49,6 +49,7 @@ class LatentPlannerBase(TensorDictModuleBase):
         world_model: VariationalRNN,
         horizon: int = 8,
         keep_fraction: float = 0.5,
+        goal_weight: float = 1.0,
         goal: torch.Tensor | None = None,
         observation_key: NestedKey = "observation",
         goal_key: NestedKey | None = "goal_observation",
@@ -70,11 +71,14 @@ class LatentPlannerBase(TensorDictModuleBase):
             raise ValueError(f"horizon must be an integer >= 1, got {horizon}")
         if not 0.0 < keep_fraction <= 1.0:
             raise ValueError(f"keep_fraction must lie in (0, 1], got {keep_fraction}")
+        if not (math.isfinite(goal_weight) and goal_weight > 0):
+            raise ValueError(f"goal_weight must be a finite number > 0, got {goal_weight}")
         if goal is None and goal_key is None:
             raise ValueError("give either a goal_key to read the goal from or a fixed goal")
         self.world_model = world_model
         self.horizon = int(horizon)
         self.keep_fraction = float(keep_fraction)
+        self.goal_weight = float(goal_weight)
         self.obs_shape = tuple(world_model.obs_shape)
         if goal is not None:
             goal = torch.as_tensor(goal)  # [*obs] or [*batch, *obs]; checked again per call
@@ -159,7 +163,8 @@ class LatentPlannerBase(TensorDictModuleBase):
         z, scale, goal_logits, iterations = self._candidates(h, c, targets, is_init)
         with torch.no_grad():
             fe = plan_free_energy(self.world_model, h, c, targets, z, scale, goal_logits,
-                                  return_details=True, max_rows=self.max_decoder_rows)
+                                  return_details=True, max_rows=self.max_decoder_rows,
+                                  goal_weight=self.goal_weight)
             index = select_plan(fe.total, fe.goal_weights, self.keep_fraction)
             self._write(tensordict, batch_shape, z, fe, index, iterations)
         return tensordict
@@ -189,10 +194,11 @@ class _PlanObjective(nn.Module):
     """``theta -> F`` for flat plan tensors; a module so that the frozen weights can be passed
     in detached with ``torch.func.functional_call`` (no weight gradients are built)."""
 
-    def __init__(self, world_model, horizon, z_dim, max_rows):
+    def __init__(self, world_model, horizon, z_dim, max_rows, goal_weight=1.0):
         super().__init__()
         self.world_model = world_model
         self.horizon, self.z_dim, self.max_rows = horizon, z_dim, max_rows
+        self.goal_weight = goal_weight
 
     def split(self, theta):
         steps, zd = self.horizon + 1, self.z_dim
@@ -204,7 +210,8 @@ class _PlanObjective(nn.Module):
     def forward(self, theta, h, c, targets):
         a_mu, a_sigma, a_c = self.split(theta)
         return plan_free_energy(self.world_model, h, c, targets, torch.tanh(a_mu),
-                                F.softplus(a_sigma), a_c, max_rows=self.max_rows).total
+                                F.softplus(a_sigma), a_c, max_rows=self.max_rows,
+                                goal_weight=self.goal_weight).total
 
 
 def _functional_objective(module, params, theta, h, c, targets):
@@ -280,6 +287,9 @@ class ActiveInferencePlanner(LatentPlannerBase):
             Default: 1e-8.
         keep_fraction (float, optional): share of candidates (lowest free energy) among which
             the quickest plan is chosen; in (0, 1]. Default: 0.5 (the paper's half).
+        goal_weight (float, optional): ``beta`` multiplying the goal term
+            ``-sum_tau c_tau log p(x_goal | ...)`` in ``F`` (the precision of the goal
+            preference against the KLs to the habitual prior); > 0. Default: 1.0 (Eq. (6)).
         init_mu_std (float, optional): std of the random ``A^mu``. Default: 1.0.
         init_sigma_mean (float, optional): mean of the random ``A^sigma``. Default: 0.0.
         init_sigma_std (float, optional): std of the random ``A^sigma``. Default: 1.0.
@@ -360,6 +370,7 @@ class ActiveInferencePlanner(LatentPlannerBase):
         decay: float = 0.9,
         eps: float = 1e-8,
         keep_fraction: float = 0.5,
+        goal_weight: float = 1.0,
         init_mu_std: float = 1.0,
         init_sigma_mean: float = 0.0,
         init_sigma_std: float = 1.0,
@@ -372,7 +383,8 @@ class ActiveInferencePlanner(LatentPlannerBase):
         compile: bool = False,
         **keys,
     ):
-        super().__init__(world_model, horizon=horizon, keep_fraction=keep_fraction, **keys)
+        super().__init__(world_model, horizon=horizon, keep_fraction=keep_fraction,
+                         goal_weight=goal_weight, **keys)
         for name, value in (("num_candidates", num_candidates), ("iterations", iterations),
                             ("early_stop_window", early_stop_window)):
             if int(value) != value or value < 1:
@@ -392,7 +404,8 @@ class ActiveInferencePlanner(LatentPlannerBase):
         self.early_stop_window, self.early_stop_rtol = int(early_stop_window), early_stop_rtol
         # not a registered submodule: the world model's weights appear once in state_dict()
         self.__dict__["objective"] = _PlanObjective(world_model, self.horizon,
-                                                    world_model.z_dim, self.max_decoder_rows)
+                                                    world_model.z_dim, self.max_decoder_rows,
+                                                    self.goal_weight)
         self.compile = bool(compile)
         self._compiled = None
         self._previous_plan: torch.Tensor | None = None

@@ -43,6 +43,7 @@ class CEMLatentPlanner(LatentPlannerBase):
             to the elites alone). Default: 0.0.
         early_stop (bool, optional): Default: ``True``.
         keep_fraction (float, optional): as in ``ActiveInferencePlanner``. Default: 0.5.
+        goal_weight (float, optional): as in ``ActiveInferencePlanner``. Default: 1.0.
         **keys: ``goal``, ``observation_key``, ``goal_key``, ``state_keys``, ``belief_keys``,
             ``z_key``, ``is_init_key``, the diagnostic keys, ``write_predictions`` and
             ``max_decoder_rows``, as in
@@ -79,9 +80,11 @@ class CEMLatentPlanner(LatentPlannerBase):
         smoothing: float = 0.0,
         early_stop: bool = True,
         keep_fraction: float = 0.5,
+        goal_weight: float = 1.0,
         **keys,
     ):
-        super().__init__(world_model, horizon=horizon, keep_fraction=keep_fraction, **keys)
+        super().__init__(world_model, horizon=horizon, keep_fraction=keep_fraction,
+                         goal_weight=goal_weight, **keys)
         for name, value in (("population", population), ("num_elites", num_elites),
                             ("generations", generations)):
             if int(value) != value or value < 1:
@@ -111,7 +114,8 @@ class CEMLatentPlanner(LatentPlannerBase):
             a_c = mean_c + std_c * torch.randn(n_env, self.population, self.horizon,
                                                dtype=h.dtype, device=h.device)
             fe = plan_free_energy(self.world_model, h, c, targets, torch.tanh(u), None,
-                                  a_c, max_rows=self.max_decoder_rows).total
+                                  a_c, max_rows=self.max_decoder_rows,
+                                  goal_weight=self.goal_weight).total
             elite = fe.topk(self.num_elites, -1, largest=False).indices
             u = u.gather(1, elite[..., None, None].expand(-1, -1, steps, zd))
             a_c = a_c.gather(1, elite[..., None].expand(-1, -1, self.horizon))

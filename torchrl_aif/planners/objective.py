@@ -45,7 +45,7 @@ def _section(name: str):
 class PlanFreeEnergy:
     """The terms of Eq. (6) for a batch of plans, each ``[*batch]`` unless noted.
 
-    ``total`` is ``F``; ``kl`` the KL terms summed over the ``N + 1`` steps;
+    ``total`` is ``F`` (with the goal term times ``goal_weight``); ``kl`` the KL terms summed over the ``N + 1`` steps;
     ``observation_nll`` is ``-log p(x_t | dec(h_{t-1}))``; ``goal_nll`` the weighted
     ``-sum_tau c_tau log p(x_goal | dec(h_{t+tau}))``; ``goal_weights`` the ``c_tau``
     (``[*batch, N]``). ``belief`` is ``(h_{t-1}, c_{t-1})`` and ``decoder_params`` the
@@ -81,6 +81,7 @@ def plan_free_energy(
     goal_logits: torch.Tensor,
     return_details: bool = False,
     max_rows: int | None = None,
+    goal_weight: float = 1.0,
 ) -> PlanFreeEnergy:
     """Eq. (6) for plans ``z [E, K, N + 1, z_dim]`` from carried states ``h, c [E, H]``.
 
@@ -97,6 +98,9 @@ def plan_free_energy(
         max_rows: most states (plans times steps) per decoder call; ``None``: all in one.
             On a CPU, one call on thousands of frames runs out of cache and is slower than
             a few calls on hundreds (``benchmarks/planner.py``).
+        goal_weight: ``beta``, the weight of the goal term in ``total``
+            (``KL + observation NLL + beta * goal NLL``); 1 is Eq. (6). ``goal_nll`` is
+            returned unweighted.
     """
     steps = z.shape[-2]
     h0 = h.unsqueeze(1).expand(*z.shape[:2], h.shape[-1])
@@ -121,7 +125,8 @@ def plan_free_energy(
     goal_nll = -(weights * log_lik[..., 1:]).sum(-1)
     observation_nll = -log_lik[..., 0]
     kl = kl.sum(-1)
-    out = PlanFreeEnergy(kl + observation_nll + goal_nll, kl, observation_nll, goal_nll, weights)
+    out = PlanFreeEnergy(kl + observation_nll + goal_weight * goal_nll, kl, observation_nll,
+                         goal_nll, weights)
     if return_details:
         out.belief = (states[0], cells[0])
         out.decoder_params = params[:, :, 1:]
