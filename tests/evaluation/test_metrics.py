@@ -29,6 +29,7 @@ def test_direct_success_is_not_wrong_goal_first():
     r = episode_record(_rollout(0, [[0, 0], [0, 0], [1, 0]], [0.0, -2.5, 100.0],
                                 [False, True, False], True))
     assert (r.success, r.steps, r.collisions, r.first_goal) == (True, 3, 1, 0)
+    assert r.collision_steps == [1]  # the second step collided
     assert not r.wrong_goal_first and r.episode_return == 97.5
     assert len(r.positions) == 4  # the start and every state after it
 

@@ -20,3 +20,19 @@ def test_trajectory_figure_has_one_panel_per_goal_and_behaviour(tmp_path):
                              tmp_path / "traj.png")
     h, w, _ = mpimg.imread(path).shape
     assert h > w * 0.8  # two rows of two square panels
+
+
+def test_trajectory_figure_marks_the_collision_steps_in_red(tmp_path):
+    layout = MazeLayout.paper()
+
+    def red_pixels(collision_steps):
+        rec = EpisodeRecord(goal_index=0, success=True, steps=2, collisions=len(collision_steps),
+                            episode_return=100.0, first_goal=0,
+                            positions=[[0, 0], [3, -3], [7, -7]],
+                            collision_steps=collision_steps)
+        img = mpimg.imread(plot_trajectories(layout, {"habitual": [rec]},
+                                             tmp_path / f"traj{len(collision_steps)}.png"))
+        return int(((img[..., 0] > 0.95) & (img[..., 1] < 0.1) & (img[..., 2] < 0.1)).sum())
+
+    assert red_pixels([]) == 0  # no wall or obstacle is drawn pure red
+    assert red_pixels([0, 1]) > 4

@@ -36,6 +36,8 @@ class EpisodeRecord:
     # the optimiser iterations, each summed over the episode's steps
     plan_free_energy: float | None = None
     plan_iterations: int | None = None
+    # env steps (0-based) that touched a wall or obstacle; step t ends at positions[t + 1]
+    collision_steps: list = field(default_factory=list)
 
     @property
     def wrong_goal_first(self) -> bool:
@@ -56,6 +58,7 @@ def episode_record(rollout: TensorDictBase, wall_seconds: float = 0.0) -> Episod
         step = hits[:, 0].min()
         first_goal = int(hits[hits[:, 0] == step][0, 1])
     success = bool(terminated.any())
+    collided = nxt.get("collision").reshape(-1)
     positions = torch.cat([rollout.get("position")[:1], nxt.get("position")], 0)
     keys = rollout.keys()
     plan_fe = (float(rollout.get("plan_free_energy").sum()) if "plan_free_energy" in keys
@@ -66,13 +69,14 @@ def episode_record(rollout: TensorDictBase, wall_seconds: float = 0.0) -> Episod
         goal_index=int(rollout.get("goal_index").reshape(-1)[0]),
         success=success,
         steps=int(reward.shape[0]),
-        collisions=int(nxt.get("collision").reshape(-1).sum()),
+        collisions=int(collided.sum()),
         episode_return=float(reward.sum()),
         first_goal=first_goal,
         positions=positions.tolist(),
         planning_seconds=wall_seconds,
         plan_free_energy=plan_fe,
         plan_iterations=plan_it,
+        collision_steps=collided.nonzero().reshape(-1).tolist(),
     )
 
 

@@ -66,7 +66,8 @@ def plot_trajectories(layout: MazeLayout, rows: dict[str, Sequence], path, *,
     """Top-down trajectories, one row per behaviour and one column per effective goal (3c).
 
     ``rows`` maps a row label (e.g. "habitual", "goal-directed") to episode records (objects
-    with ``positions``, ``goal_index`` and ``success``).
+    with ``positions``, ``goal_index`` and ``success``; red crosses mark where the steps listed
+    in a record's ``collision_steps``, if it has them, ended).
     """
     goals = layout.goal_names
     fig, axes = plt.subplots(len(rows), len(goals), figsize=(3.6 * len(goals), 3.6 * len(rows)),
@@ -81,6 +82,9 @@ def plot_trajectories(layout: MazeLayout, rows: dict[str, Sequence], path, *,
                 ax.plot(xy[:, 0], xy[:, 1], "-", lw=1.2, color=plt.cm.viridis(k / max(
                     1, len(chosen) - 1)), alpha=0.9)
                 ax.plot(xy[0, 0], xy[0, 1], "o", ms=3, color="k")
+                hits = [t + 1 for t in getattr(r, "collision_steps", []) if t + 1 < len(xy)]
+                if hits:
+                    ax.plot(xy[hits, 0], xy[hits, 1], "x", ms=3.5, mew=0.9, color="red")
             rate = np.mean([r.success for r in chosen]) if chosen else math.nan
             ax.set_title(f"{label}: goal {name}\n{len(chosen)} episodes, success {rate:.0%}",
                          fontsize=9)
