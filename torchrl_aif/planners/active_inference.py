@@ -249,7 +249,9 @@ class ActiveInferencePlanner(LatentPlannerBase):
             + sum_{tau=0}^{N-1} [ KL(q(z_{t+tau}) || p(z_{t+tau} | h_{t+tau-1}))
                                   - c_tau log p(x_goal | dec(h_{t+tau})) ]
 
-    with ``h_{t-1} = LSTM(z_{t-1}, h_{t-2})``, ``h_{t+tau} = LSTM(z_{t+tau}, h_{t+tau-1})``
+    (with ``goal_weight`` beta != 1, the goal terms ``- c_tau log p(x_goal | ...)`` are
+    multiplied by beta), with ``h_{t-1} = LSTM(z_{t-1}, h_{t-2})``,
+    ``h_{t+tau} = LSTM(z_{t+tau}, h_{t+tau-1})``
     (:func:`~torchrl_aif.planners.objective.plan_free_energy`), by RMSProp. The plans of
     lower free energy are kept (``keep_fraction``), and among them the one with the smallest
     expected steps to the goal ``l = sum_tau c_tau (tau + 1)``
