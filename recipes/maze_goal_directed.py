@@ -9,8 +9,12 @@ wrong-goal-first rate, collisions, wall time per env step) and the paper's figur
 ``fig3d_predictions.png`` (actual vs predicted north-camera frames along one goal-directed
 episode, with ``c_tau`` under each prediction).
 
-    python recipes/maze_goal_directed.py run=runs/paper-seed0 episodes=50 planner.iterations=100
+    python recipes/maze_goal_directed.py run=runs/paper-seed0 episodes=50 planner.iterations=100 \
+        planner.lr=0.05 planner.goal_weight=4        # the README's measured setting
+    python recipes/maze_goal_directed.py run=runs/paper-seed0 episodes=4 planner.compile=true
     python recipes/maze_goal_directed.py run=runs/paper-seed0 episodes=4 planner.mode=cem
+
+The planner's defaults are the paper's (1000 iterations, lr 0.005, goal weight 1).
 """
 
 from __future__ import annotations
