@@ -192,7 +192,8 @@ def iteration_flops(planner, td):
     targets = plan_targets(obs, goal, planner.horizon)
     params = planner._frozen_params()
     with FlopCounterMode(display=False) as counter, torch.enable_grad():
-        fe = _functional_objective(planner.objective, params, theta, td["h"], td["c"], targets)
+        fe = _functional_objective(planner.objective, params, theta, td["h"], td["c"], targets,
+                                   planner.goal_weight)
         fe.sum().backward()  # reaches the plan only: the objective's weights are detached
     return counter.get_total_flops()
 

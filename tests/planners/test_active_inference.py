@@ -147,6 +147,20 @@ def test_a_larger_goal_weight_trades_prior_fit_for_a_better_explained_goal():
     assert (plans[10.0]["plan_goal_nll"] < plans[1.0]["plan_goal_nll"] - 0.1).all()
 
 
+def test_a_goal_weight_set_after_construction_is_the_one_optimised():
+    model = _vector_model()
+    with torch.no_grad():
+        model.rnn.cell.weight_ih.mul_(8.0)
+        model.decoder.net[-1].weight.mul_(4.0)
+    td = _td(model, (2,))
+    built = _plan(ActiveInferencePlanner(model, iterations=40, lr=0.05, goal_weight=10.0), td)
+    changed = ActiveInferencePlanner(model, iterations=40, lr=0.05)
+    changed.goal_weight = 10.0
+    changed = _plan(changed, td)
+    assert torch.equal(changed["z"], built["z"])
+    assert torch.equal(changed["plan_free_energy"], built["plan_free_energy"])
+
+
 def test_expected_steps_of_one_hot_and_uniform_weights():
     n = 8
     one_hot = torch.eye(n)  # c concentrated on tau: l = tau + 1

@@ -194,11 +194,10 @@ class _PlanObjective(nn.Module):
     """``theta -> F`` for flat plan tensors; a module so that the frozen weights can be passed
     in detached with ``torch.func.functional_call`` (no weight gradients are built)."""
 
-    def __init__(self, world_model, horizon, z_dim, max_rows, goal_weight=1.0):
+    def __init__(self, world_model, horizon, z_dim, max_rows):
         super().__init__()
         self.world_model = world_model
         self.horizon, self.z_dim, self.max_rows = horizon, z_dim, max_rows
-        self.goal_weight = goal_weight
 
     def split(self, theta):
         steps, zd = self.horizon + 1, self.z_dim
@@ -207,24 +206,25 @@ class _PlanObjective(nn.Module):
         return (theta[..., :n].reshape(*lead, steps, zd),
                 theta[..., n:2 * n].reshape(*lead, steps, zd), theta[..., 2 * n:])
 
-    def forward(self, theta, h, c, targets):
+    def forward(self, theta, h, c, targets, goal_weight=1.0):
         a_mu, a_sigma, a_c = self.split(theta)
         return plan_free_energy(self.world_model, h, c, targets, torch.tanh(a_mu),
                                 F.softplus(a_sigma), a_c, max_rows=self.max_rows,
-                                goal_weight=self.goal_weight).total
+                                goal_weight=goal_weight).total
 
 
-def _functional_objective(module, params, theta, h, c, targets):
-    return torch.func.functional_call(module, params, (theta, h, c, targets))
+def _functional_objective(module, params, theta, h, c, targets, goal_weight=1.0):
+    return torch.func.functional_call(module, params, (theta, h, c, targets, goal_weight))
 
 
-def _functional_step(module, params, theta, square_avg, h, c, targets, lr, decay, eps):
+def _functional_step(module, params, theta, square_avg, h, c, targets, lr, decay, eps,
+                     goal_weight):
     """One RMSProp step on the plan, written functionally so that ``torch.compile`` fuses the
     forward pass, its gradient and the update into one graph; the same arithmetic as
     :meth:`ActiveInferencePlanner._eager_step`."""
 
     def total(theta):
-        free_energy = _functional_objective(module, params, theta, h, c, targets)
+        free_energy = _functional_objective(module, params, theta, h, c, targets, goal_weight)
         return free_energy.sum(), free_energy
 
     grad, free_energy = torch.func.grad(total, has_aux=True)(theta)
@@ -406,8 +406,7 @@ class ActiveInferencePlanner(LatentPlannerBase):
         self.early_stop_window, self.early_stop_rtol = int(early_stop_window), early_stop_rtol
         # not a registered submodule: the world model's weights appear once in state_dict()
         self.__dict__["objective"] = _PlanObjective(world_model, self.horizon,
-                                                    world_model.z_dim, self.max_decoder_rows,
-                                                    self.goal_weight)
+                                                    world_model.z_dim, self.max_decoder_rows)
         self.compile = bool(compile)
         self._compiled = None
         self._previous_plan: torch.Tensor | None = None
@@ -468,7 +467,8 @@ class ActiveInferencePlanner(LatentPlannerBase):
         """One RMSProp step on the plan (``theta`` updated in place); returns ``F`` before it."""
         with torch.enable_grad():
             theta.requires_grad_(True)
-            free_energy = _functional_objective(self.objective, params, theta, h, c, targets)
+            free_energy = _functional_objective(self.objective, params, theta, h, c, targets,
+                                                self.goal_weight)
             with record_function("ActiveInferencePlanner/backward"):
                 (grad,) = torch.autograd.grad(free_energy.sum(), theta)
         with torch.no_grad(), record_function("ActiveInferencePlanner/rmsprop"):
@@ -490,7 +490,7 @@ class ActiveInferencePlanner(LatentPlannerBase):
             if self.compile:
                 try:
                     return compiled(self.objective, params, theta, square_avg, h, c, targets,
-                                    self.lr, self.decay, self.eps)
+                                    self.lr, self.decay, self.eps, self.goal_weight)
                 except Exception as err:  # no compiler or an unsupported backend: run eagerly
                     warnings.warn(f"torch.compile failed ({type(err).__name__}: {err}); "
                                   "planning eagerly", stacklevel=2)

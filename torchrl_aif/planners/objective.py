@@ -45,9 +45,10 @@ def _section(name: str):
 class PlanFreeEnergy:
     """The terms of Eq. (6) for a batch of plans, each ``[*batch]`` unless noted.
 
-    ``total`` is ``F`` (with the goal term times ``goal_weight``); ``kl`` the KL terms summed over the ``N + 1`` steps;
-    ``observation_nll`` is ``-log p(x_t | dec(h_{t-1}))``; ``goal_nll`` the weighted
-    ``-sum_tau c_tau log p(x_goal | dec(h_{t+tau}))``; ``goal_weights`` the ``c_tau``
+    ``total`` is ``F`` (its goal term times ``goal_weight``); ``kl`` the KL terms summed over
+    the ``N + 1`` steps; ``observation_nll`` is ``-log p(x_t | dec(h_{t-1}))``; ``goal_nll``
+    the ``c``-weighted ``-sum_tau c_tau log p(x_goal | dec(h_{t+tau}))``, not multiplied by
+    ``goal_weight``; ``goal_weights`` the ``c_tau``
     (``[*batch, N]``). ``belief`` is ``(h_{t-1}, c_{t-1})`` and ``decoder_params`` the
     decoder's output for the ``N`` future steps (``[*batch, N, *]``), when asked for.
     """
