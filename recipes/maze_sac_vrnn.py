@@ -31,6 +31,7 @@ from torchrl.collectors import Collector
 from torchrl_aif.data import REPLAY_KEYS, make_sequence_replay_buffer, replay_capacity
 from torchrl_aif.envs import MazeLayout, make_maze_env
 from torchrl_aif.evaluation import evaluate_policy, json_safe, records_to_json
+from torchrl_aif.evaluation.steerability import maze_steerability
 from torchrl_aif.evaluation.plots import plot_learning_curve, plot_trajectories
 from torchrl_aif.modules import VariationalRNN, make_state_primer
 from torchrl_aif.trainers import HabitualAgent, JointUpdater
@@ -47,6 +48,10 @@ class ModelConfig:
     mlp_size: int = 256  # prior / posterior MLP width
     sac_hidden: tuple[int, ...] = (256, 256)  # Haarnoja et al. (2019)
     kl_weight: float = 1.0  # free energy, Eq. (5)
+    # latent steering (README "Design decisions"); the defaults are the original method
+    rl_latent: Literal["prior", "acting"] = "prior"  # RL state from a fresh prior z / acting z
+    consistency_weight: float = 0.0  # actor on the posterior branch reproduces the taken action
+    score_last_frame: bool = False  # the free energy also scores each slice's last next frame
 
 
 @dataclass(frozen=True)
@@ -146,8 +151,9 @@ def make_agent(cfg: Config, obs_shape) -> HabitualAgent:
                                             embed_size=m.embed_size, mlp_size=m.mlp_size)
     return HabitualAgent(world_model, action_dim=2, action_high=2.0, gamma=o.gamma,
                          hidden=m.sac_hidden, ou_theta=cfg.collector.ou_theta,
-                         kl_weight=m.kl_weight, tau=o.tau, init_alpha=o.init_alpha
-                         ).to(cfg.device)
+                         kl_weight=m.kl_weight, tau=o.tau, init_alpha=o.init_alpha,
+                         rl_latent=m.rl_latent, consistency_weight=m.consistency_weight,
+                         score_last_next=m.score_last_frame).to(cfg.device)
 
 
 def make_logger(cfg: Config, run_dir: Path):
@@ -267,11 +273,15 @@ def train(cfg, run_dir, collector, updater, policy, eval_env, replay_buffer, che
         if counters["frames"] // cfg.eval.every_frames > (counters["frames"] - batch.numel()) \
                 // cfg.eval.every_frames:
             summary, _ = evaluate_policy(eval_env, policy, cfg.eval.episodes, cfg.eval.seed)
+            summary.update({f"z_{k}": v for k, v in maze_steerability(
+                updater.agent.world_model, updater.agent.actor, eval_env).items()})
             history.append({"kind": "eval", "frames": counters["frames"], **summary})
             log(logger, {f"eval/{k}": v for k, v in summary.items()}, counters["frames"])
             tqdm.tqdm.write(f"[{counters['frames']} frames] eval success "
                             f"{summary['success_rate']:.2f}, "
-                            f"steps {summary['steps_to_success']:.1f}")
+                            f"steps {summary['steps_to_success']:.1f}, z-spread "
+                            f"{summary['z_spread']:.2f}, z reaches every goal at "
+                            f"{summary['z_steerable']:.0%} of starts")
         if counters["frames"] // cfg.checkpoint_every > (counters["frames"] - batch.numel()) \
                 // cfg.checkpoint_every or counters["frames"] >= c.total_frames:
             save_checkpoint(checkpoints, updater, replay_buffer, counters, history)
@@ -304,7 +314,9 @@ def log(logger, values: dict, step: int) -> None:
 def finish(cfg, run_dir, agent, policy, eval_env, history, logger) -> dict:
     summary, records = evaluate_policy(eval_env, policy, cfg.eval.final_episodes,
                                        cfg.eval.seed + 1)
-    result = {"frames": max([h["frames"] for h in history] or [0]), "habitual": summary}
+    steer = maze_steerability(agent.world_model, agent.actor, eval_env)
+    result = {"frames": max([h["frames"] for h in history] or [0]), "habitual": summary,
+              "z_steerability": steer}
     (run_dir / "evaluation.json").write_text(json.dumps(
         json_safe({**result, "episodes": records_to_json(records)}), indent=2))
     evals = [(h["frames"], h["success_rate"]) for h in history if h["kind"] == "eval"]

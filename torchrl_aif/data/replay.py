@@ -17,8 +17,9 @@ from torchrl_aif.modules.world_model import VariationalRNN
 __all__ = ["BurnIn", "REPLAY_KEYS", "make_sequence_replay_buffer", "replay_capacity"]
 
 #: The keys a collector batch keeps in the buffer (the policy's intermediate keys are dropped).
+#: ``"z"`` is the latent the action was generated from (prior sample or planned).
 REPLAY_KEYS = (
-    "observation", "action", "h", "c", "step_count", "is_init", ("collector", "traj_ids"),
+    "observation", "action", "z", "h", "c", "step_count", "is_init", ("collector", "traj_ids"),
     ("next", "observation"), ("next", "reward"), ("next", "done"), ("next", "terminated"),
     ("next", "truncated"),
 )

@@ -33,6 +33,11 @@ class FreeEnergyLoss(LossModule):
         kl_weight (float): weight of the KL term (1 is the free energy). Default 1.
         observation_key, state_keys, mask_key: tensordict keys.
         belief_keys: where the filtered states are written (for losses that reuse them).
+        score_last_next (bool): also score the next observation of each row's last valid entry
+            (``("next", observation_key)``), so the last frame of an episode, the one inside
+            the goal area, is a prediction target. Without it a ``[B, T]`` slice scores only
+            its ``T`` root observations and the terminal frame ``x_T`` never is. Default
+            ``False`` (the behaviour of earlier releases).
 
     Returns a TensorDict with ``loss_kl`` (weighted), ``loss_nll``, ``kl``,
     ``nll_per_element`` and ``free_energy`` (per frame, unweighted).
@@ -48,8 +53,9 @@ class FreeEnergyLoss(LossModule):
     def __init__(self, world_model: VariationalRNN, kl_weight: float = 1.0,
                  observation_key="observation", state_keys=("h", "c"),
                  mask_key=("collector", "mask"), belief_keys=("belief_h", "belief_c"),
-                 sample: bool = True):
+                 sample: bool = True, score_last_next: bool = False):
         super().__init__()
+        self.score_last_next = bool(score_last_next)
         self.world_model = world_model
         self.kl_weight = float(kl_weight)
         self.observation_key = observation_key
@@ -70,9 +76,38 @@ class FreeEnergyLoss(LossModule):
         tensordict.set(self.belief_keys[0], out.h)
         tensordict.set(self.belief_keys[1], out.c)
         mask = tensordict.get(self.mask_key, None)
-        kl, nll = masked_mean(out.kl, mask), masked_mean(nll, mask)
+        if self.score_last_next:
+            kl, nll = self._with_last_next(tensordict, out, nll, mask)
+        else:
+            kl, nll = masked_mean(out.kl, mask), masked_mean(nll, mask)
         numel = self.world_model.decoder.event_numel
         return TensorDict({
             "loss_kl": self.kl_weight * kl, "loss_nll": nll, "kl": kl.detach(),
             "nll_per_element": nll.detach() / numel, "free_energy": (kl + nll).detach(),
         }, [])
+
+    def _with_last_next(self, tensordict, out, nll, mask):
+        """KL and NLL averaged over the valid entries plus one more frame per row: the next
+        observation of the row's last valid entry (valid entries are a prefix of the row)."""
+        wm = self.world_model
+        B, T = out.kl.shape[:2]
+        rows = torch.arange(B, device=out.kl.device)
+        if mask is None:
+            mask = torch.ones(B, T, dtype=torch.bool, device=out.kl.device)
+        mask = mask.reshape(B, T).to(torch.bool)
+        count = mask.sum(1)
+        last = (count - 1).clamp_min(0)
+        next_obs = tensordict.get(("next", self.observation_key))
+        if next_obs is None:
+            raise KeyError(f"score_last_next needs ('next', {self.observation_key!r}) in the "
+                           "batch")
+        x_last = next_obs[rows, last]
+        step = wm.filter_step(out.h[rows, last], out.c[rows, last], wm.encoder(x_last),
+                              sample=self.sample)
+        nll_last = -wm.decoder.log_prob(wm.decoder(step.h), x_last)
+        has = (count > 0).to(out.kl.dtype)
+        m = mask.to(out.kl.dtype)
+        total = (m.sum() + has.sum()).clamp_min(1.0)
+        kl = ((out.kl * m).sum() + (step.kl * has).sum()) / total
+        nll = ((nll * m).sum() + (nll_last * has).sum()) / total
+        return kl, nll

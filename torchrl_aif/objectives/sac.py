@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import copy
+import math
 
 import torch
 from tensordict import TensorDict, TensorDictBase
@@ -86,19 +87,42 @@ class JointWorldModelSACLoss(nn.Module):
     posterior, the encoder and the LSTM); ``s_{t+1}`` comes from one more filter step on
     ``("next", observation)`` without gradient.
 
+    Options (defaults reproduce earlier releases):
+
+    - ``rl_latent="acting"``: the RL state is ``s_t = LSTM(z_t, h_{t-1})`` with the latent
+      ``z_t`` the acting policy actually used (stored under ``z_key``), instead of a fresh prior
+      sample unrelated to the stored action.
+    - ``consistency_weight > 0``: adds ``loss_consistency``, the squared error (in units of the
+      action bound) between the actor's deterministic action on the posterior branch
+      ``LSTM(z^q_t, h_{t-1})``, with ``z^q_t ~ q(. | h_{t-1}, x_{t+1})``, and the action
+      actually taken. It teaches the actor to execute the movement a latent encodes, which is
+      what acting from a planned ``z`` needs; gradients reach the actor, the posterior, the
+      encoder and the LSTM.
+    - ``score_last_next``: passed to :class:`FreeEnergyLoss` (score the terminal frame).
+
     Returns the union of both losses' outputs; sum the ``loss_*`` entries and back-propagate once.
     """
 
     def __init__(self, world_model: VariationalRNN, sac: SACv1Loss, kl_weight: float = 1.0,
                  observation_key="observation", action_key="action", reward_key="reward",
-                 terminated_key="terminated", mask_key=("collector", "mask"), rl_weight=1.0):
+                 terminated_key="terminated", mask_key=("collector", "mask"), rl_weight=1.0,
+                 rl_latent: str = "prior", consistency_weight: float = 0.0,
+                 score_last_next: bool = False, z_key="z"):
         super().__init__()
+        if rl_latent not in ("prior", "acting"):
+            raise ValueError(f"rl_latent must be 'prior' or 'acting', got {rl_latent!r}")
+        if not (consistency_weight >= 0 and math.isfinite(consistency_weight)):
+            raise ValueError(f"consistency_weight must be finite and >= 0, got "
+                             f"{consistency_weight}")
         self.world_model = world_model
         self.sac = sac
         self.free_energy = FreeEnergyLoss(world_model, kl_weight, observation_key,
-                                          mask_key=mask_key)
+                                          mask_key=mask_key, score_last_next=score_last_next)
         self.keys = (observation_key, action_key, reward_key, terminated_key, mask_key)
         self.rl_weight = float(rl_weight)
+        self.rl_latent = rl_latent
+        self.consistency_weight = float(consistency_weight)
+        self.z_key = z_key
 
     def rl_features(self, belief_h, belief_c):
         h, _, _, _, _ = self.world_model.prior_step(belief_h, belief_c, sample=True)
@@ -108,12 +132,28 @@ class JointWorldModelSACLoss(nn.Module):
         obs_key, action_key, reward_key, term_key, mask_key = self.keys
         out = self.free_energy(tensordict)
         bh, bc = tensordict.get("belief_h"), tensordict.get("belief_c")
-        feature = self.rl_features(bh, bc)
-        with torch.no_grad():
-            wm = self.world_model
-            nxt = wm.filter_step(bh, bc, wm.encoder(tensordict.get(("next", obs_key))))
-            next_feature = self.rl_features(nxt.h, nxt.c)
+        wm = self.world_model
+        if self.rl_latent == "acting":
+            z = tensordict.get(self.z_key, None)
+            if z is None:
+                raise KeyError(f"rl_latent='acting' needs the acting latent {self.z_key!r} in "
+                               "the replayed batch (keep it in the replay keys)")
+            feature = wm.rnn(z, bh, bc)[0]
+        else:
+            feature = self.rl_features(bh, bc)
         mask = tensordict.get(mask_key, None)
+        next_obs = tensordict.get(("next", obs_key))
+        consistency = None
+        if self.consistency_weight > 0:
+            nxt = wm.filter_step(bh, bc, wm.encoder(next_obs))  # z^q_t, with gradient
+            mu, _ = self.sac.actor(nxt.h)
+            high = self.sac.actor.action_high
+            err = ((high * torch.tanh(mu) - tensordict.get(action_key)) / high).pow(2).sum(-1)
+            consistency = self.consistency_weight * masked_mean(err, mask)
+        with torch.no_grad():
+            if self.consistency_weight <= 0:
+                nxt = wm.filter_step(bh, bc, wm.encoder(next_obs))
+            next_feature = self.rl_features(nxt.h.detach(), nxt.c.detach())
         reward = tensordict.get(("next", reward_key)).squeeze(-1)
         terminated = tensordict.get(("next", term_key)).squeeze(-1)
         sac = self.sac(feature, tensordict.get(action_key), reward, next_feature, terminated,
@@ -122,6 +162,8 @@ class JointWorldModelSACLoss(nn.Module):
             for k in ("loss_qvalue", "loss_actor", "loss_value"):
                 sac[k] = sac[k] * self.rl_weight
         out.update(sac)
+        if consistency is not None:
+            out.set("loss_consistency", consistency)
         return out
 
     @staticmethod

@@ -34,11 +34,16 @@ class HabitualAgent(nn.Module):
         gamma (float): discount, 0.8 in the paper. hidden (tuple): SAC MLP widths.
         ou_theta (float): inverse time-scale of the motor noise, 0.3 in the paper.
         kl_weight (float): weight of the KL term of the free energy.
+        rl_latent, consistency_weight, score_last_next: the latent-steering options of
+            :class:`~torchrl_aif.objectives.JointWorldModelSACLoss` (defaults: the original
+            method).
     """
 
     def __init__(self, world_model: VariationalRNN, action_dim: int, action_high: float,
                  gamma: float = 0.8, hidden=(256, 256), ou_theta: float = 0.3,
-                 kl_weight: float = 1.0, tau: float = 0.005, init_alpha: float = 1.0):
+                 kl_weight: float = 1.0, tau: float = 0.005, init_alpha: float = 1.0,
+                 rl_latent: str = "prior", consistency_weight: float = 0.0,
+                 score_last_next: bool = False):
         super().__init__()
         feat = world_model.hidden_size
         self.world_model = world_model
@@ -47,7 +52,10 @@ class HabitualAgent(nn.Module):
         self.value = ValueHead(feat, hidden)
         self.sac = SACv1Loss(self.actor, self.qvalue, self.value, gamma=gamma, tau=tau,
                              init_alpha=init_alpha)
-        self.loss = JointWorldModelSACLoss(world_model, self.sac, kl_weight=kl_weight)
+        self.loss = JointWorldModelSACLoss(world_model, self.sac, kl_weight=kl_weight,
+                                           rl_latent=rl_latent,
+                                           consistency_weight=consistency_weight,
+                                           score_last_next=score_last_next)
         self.ou_theta = ou_theta
 
     def policy(self, planner=None):
