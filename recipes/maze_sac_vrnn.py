@@ -111,6 +111,10 @@ class Config:
 
 PRESETS = {
     "paper": [],
+    # The latent-steering method (README "Design decisions"): the RL state from the acting z,
+    # the actor on the posterior branch reproduces the taken action, the terminal frame scored.
+    "steer": ["model.rl_latent=acting", "model.consistency_weight=10",
+              "model.score_last_frame=true"],
     # The whole pipeline in well under 2 minutes on 2 CPU cores (tests use it).
     "smoke": ["collector.total_frames=300", "collector.random_frames=90",
               "collector.frames_per_batch=30", "eval.every_frames=150", "eval.episodes=2",

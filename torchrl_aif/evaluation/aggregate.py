@@ -1,0 +1,245 @@
+"""Results over many runs: per-run rows, statistics over seeds, learning curves with bands.
+
+A *run* is a directory written by a training recipe (``config.json``, ``history.jsonl``,
+``evaluation.json``; optionally ``goal_directed/goal_directed.json`` from the goal-directed
+recipe). Runs are grouped by their configuration without the seed, so a sweep over seeds and
+a grid of settings gives one group per setting.
+
+    >>> mean_sem([1.0, 2.0, 3.0])
+    (2.0, 0.5773502691896258)
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Iterable, Sequence
+from pathlib import Path
+
+import numpy as np
+
+__all__ = ["aggregate_runs", "find_runs", "load_curve", "load_run_row", "mean_sem",
+           "plot_curves_by_group", "write_summary"]
+
+#: Summary fields of ``evaluation.json`` / ``goal_directed.json`` reported per run.
+POLICY_METRICS = ("success_rate", "steps_to_success", "wrong_goal_first_rate",
+                  "collisions_per_episode", "seconds_per_step")
+
+
+def mean_sem(values: Sequence[float]) -> tuple[float, float]:
+    """Mean and standard error of the mean (``nan`` s.e.m. for fewer than two values)."""
+    x = np.asarray([v for v in values if v is not None and np.isfinite(v)], dtype=float)
+    if len(x) == 0:
+        return math.nan, math.nan
+    sem = float(x.std(ddof=1) / math.sqrt(len(x))) if len(x) > 1 else math.nan
+    return float(x.mean()), sem
+
+
+def _stats(values: Sequence[float]) -> dict:
+    x = np.asarray([v for v in values if v is not None and np.isfinite(v)], dtype=float)
+    mean, sem = mean_sem(x)
+    if len(x) == 0:
+        return {"n": 0, "mean": mean, "sem": sem, "median": math.nan, "q25": math.nan,
+                "q75": math.nan, "min": math.nan, "max": math.nan}
+    return {"n": int(len(x)), "mean": mean, "sem": sem, "median": float(np.median(x)),
+            "q25": float(np.percentile(x, 25)), "q75": float(np.percentile(x, 75)),
+            "min": float(x.min()), "max": float(x.max())}
+
+
+def find_runs(root: str | Path) -> list[Path]:
+    """Every run directory (one holding ``config.json`` and ``history.jsonl``) under ``root``."""
+    root = Path(root)
+    return sorted(p.parent for p in root.rglob("config.json")
+                  if (p.parent / "history.jsonl").exists())
+
+
+def _read_json(path: Path):
+    try:
+        return json.loads(path.read_text())
+    except (OSError, json.JSONDecodeError):
+        return None
+
+
+def group_key(config: dict) -> str:
+    """The run's setting without the seed and its paths, as a stable string."""
+    drop = {"seed", "run_dir", "resume", "progress", "preset"}
+    flat = {}
+
+    def walk(d, prefix=""):
+        for k, v in sorted(d.items()):
+            if isinstance(v, dict):
+                walk(v, f"{prefix}{k}.")
+            elif f"{prefix}{k}" not in drop:
+                flat[f"{prefix}{k}"] = v
+    walk(config)
+    return json.dumps(flat, sort_keys=True)
+
+
+def load_run_row(run_dir: str | Path, goal_directed: str = "goal_directed") -> dict:
+    """One run's row: seed, frames, status and every reported metric, flattened.
+
+    Keys: ``habitual/<metric>``, ``z/<probe key>`` (the z-steerability probe, where present),
+    and for every ``<run>/<d>/goal_directed.json`` whose directory ``d`` starts with
+    ``goal_directed`` (``goal_directed``, ``goal_directed_test``, ...): ``<d>/<metric>`` and
+    ``<d>_habitual/<metric>``.
+    """
+    run_dir = Path(run_dir)
+    config = _read_json(run_dir / "config.json") or {}
+    row = {"run": str(run_dir), "seed": config.get("seed"), "group": group_key(config),
+           "preset": config.get("preset")}
+    evaluation = _read_json(run_dir / "evaluation.json")
+    row["status"] = "finished" if evaluation else (
+        "partial" if (run_dir / "checkpoints" / "latest").exists() else "started")
+    if evaluation:
+        row["frames"] = evaluation.get("frames")
+        for k in POLICY_METRICS:
+            row[f"habitual/{k}"] = evaluation.get("habitual", {}).get(k)
+        for k, v in (evaluation.get("z_steerability") or {}).items():
+            row[f"z/{k}"] = v
+    for gd_path in sorted(run_dir.glob(f"{goal_directed}*/goal_directed.json")):
+        gd = _read_json(gd_path)
+        if not gd:
+            continue
+        name = gd_path.parent.name
+        for section, prefix in (("goal_directed", name), ("habitual", f"{name}_habitual")):
+            for k in POLICY_METRICS:
+                if section in gd:
+                    row[f"{prefix}/{k}"] = gd[section].get(k)
+        row[f"{name}/episodes"] = gd.get("episodes")
+        row[f"{name}/seed"] = gd.get("seed")
+    return row
+
+
+def load_curve(run_dir: str | Path, metric: str = "success_rate") -> list[tuple[float, float]]:
+    """``(frames, value)`` points of an eval metric of ``history.jsonl`` (``train_success``:
+    the training episodes' success)."""
+    path = Path(run_dir) / "history.jsonl"
+    if not path.exists():
+        raise FileNotFoundError(f"{path} does not exist (is {run_dir} a training run?)")
+    rows = [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
+    if metric == "train_success":
+        return [(r["frames"], float(r["success"])) for r in rows if r["kind"] == "train"]
+    return [(r["frames"], r[metric]) for r in rows if r["kind"] == "eval"
+            and r.get(metric) is not None and np.isfinite(r[metric])]
+
+
+def aggregate_runs(run_dirs: Iterable[str | Path], goal_directed: str = "goal_directed") -> dict:
+    """Rows of every run and, per group (setting without the seed), statistics over seeds of
+    every numeric metric: ``n``, ``mean``, ``sem``, ``median``, ``q25``, ``q75``, ``min``,
+    ``max``. Only finished runs enter the statistics."""
+    rows = [load_run_row(r, goal_directed) for r in run_dirs]
+    groups: dict[str, dict] = {}
+    for i, key in enumerate(dict.fromkeys(r["group"] for r in rows)):
+        members = [r for r in rows if r["group"] == key]
+        finished = [r for r in members if r["status"] == "finished"]
+        metrics = sorted({k for r in finished for k, v in r.items() if "/" in k
+                          and isinstance(v, (int, float)) and not isinstance(v, bool)})
+        groups[f"group{i}"] = {
+            "setting": json.loads(key), "runs": [r["run"] for r in members],
+            "seeds": [r["seed"] for r in finished],
+            "metrics": {m: _stats([r.get(m) for r in finished]) for m in metrics},
+        }
+    for r in rows:
+        r["group"] = next(g for g, v in groups.items() if r["run"] in v["runs"])
+    return {"runs": rows, "groups": groups}
+
+
+def _differing(groups: dict) -> dict[str, dict]:
+    """Per group, only the settings that differ between groups (for labels)."""
+    settings = [g["setting"] for g in groups.values()]
+    keys = sorted({k for s in settings for k in s if len({json.dumps(t.get(k)) for t in
+                                                          settings}) > 1})
+    return {name: {k: g["setting"].get(k) for k in keys} for name, g in groups.items()}
+
+
+def _fmt(v, digits=3):
+    if v is None or (isinstance(v, float) and not np.isfinite(v)):
+        return "-"
+    return f"{v:.{digits}f}" if isinstance(v, float) else str(v)
+
+
+def plot_curves_by_group(summary: dict, path, metric: str = "success_rate",
+                         ylabel: str | None = None, bins: int = 20):
+    """Fig. 3b with bands: for each group, the mean ± s.e.m. over its runs of ``metric``."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    labels = _differing(summary["groups"])
+    fig, ax = plt.subplots(figsize=(5.5, 3.6))
+    drawn = 0
+    for i, (name, g) in enumerate(summary["groups"].items()):
+        curves = [np.asarray(c, float) for c in (load_curve(r, metric) for r in g["runs"]) if c]
+        if not curves:
+            continue
+        hi = max(c[:, 0].max() for c in curves)
+        edges = np.linspace(0, hi, bins + 1)
+        table = np.full((len(curves), bins), np.nan)
+        for j, c in enumerate(curves):
+            which = np.clip(np.digitize(c[:, 0], edges) - 1, 0, bins - 1)
+            for b in range(bins):
+                sel = c[which == b, 1]
+                if len(sel):
+                    table[j, b] = sel.mean()
+        centers = 0.5 * (edges[1:] + edges[:-1])
+        stats = [mean_sem(table[:, b]) for b in range(bins)]
+        mean = np.array([s[0] for s in stats])
+        sem = np.nan_to_num(np.array([s[1] for s in stats]))
+        ok = np.isfinite(mean)
+        label = ", ".join(f"{k}={v}" for k, v in labels[name].items()) or name
+        ax.plot(centers[ok], mean[ok], color=f"C{i}", label=f"{label} ({len(curves)} runs)")
+        ax.fill_between(centers[ok], (mean - sem)[ok], (mean + sem)[ok], color=f"C{i}",
+                        alpha=0.25)
+        drawn += 1
+    if not drawn:
+        plt.close(fig)
+        raise ValueError(f"no run has any {metric!r} point to plot")
+    ax.set_xlabel("environment frames")
+    ax.set_ylabel(ylabel or metric.replace("_", " "))
+    ax.set_title("mean ± s.e.m. over seeds", fontsize=9)
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
+
+
+def write_summary(summary: dict, out_dir: str | Path, curves: Sequence[str] = (
+        "success_rate", "z_steerable")) -> list[Path]:
+    """``summary.json``, ``summary.md`` and one ``curve_<metric>.png`` per curve metric."""
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    from torchrl_aif.evaluation.metrics import json_safe
+
+    written = [out_dir / "summary.json", out_dir / "summary.md"]
+    written[0].write_text(json.dumps(json_safe(summary), indent=2))
+    labels = _differing(summary["groups"])
+    lines = ["# Sweep summary", ""]
+    for name, g in summary["groups"].items():
+        label = ", ".join(f"`{k}={v}`" for k, v in labels[name].items())
+        lines += [f"## {name}{': ' + label if label else ''}", "",
+                  f"finished seeds: {g['seeds']}", "",
+                  "| metric | n | mean ± s.e.m. | median [IQR] | min - max |", "|---|---|---|---|---|"]
+        for m, s in g["metrics"].items():
+            lines.append(f"| {m} | {s['n']} | {_fmt(s['mean'])} ± {_fmt(s['sem'])} | "
+                         f"{_fmt(s['median'])} [{_fmt(s['q25'])}, {_fmt(s['q75'])}] | "
+                         f"{_fmt(s['min'])} - {_fmt(s['max'])} |")
+        lines.append("")
+    cols = ["habitual/success_rate", "habitual/steps_to_success", "habitual/wrong_goal_first_rate",
+            "z/steerable", "goal_directed/success_rate", "goal_directed/steps_to_success",
+            "goal_directed/wrong_goal_first_rate"]
+    lines += ["## Runs", "", "| run | group | seed | status | frames | " + " | ".join(cols) + " |",
+              "|" + "---|" * (5 + len(cols))]
+    for r in summary["runs"]:
+        lines.append(f"| {r['run']} | {r['group']} | {r['seed']} | {r['status']} | "
+                     f"{_fmt(r.get('frames'))} | " + " | ".join(_fmt(r.get(c)) for c in cols)
+                     + " |")
+    written[1].write_text("\n".join(lines) + "\n")
+    for metric in curves:
+        try:
+            written.append(plot_curves_by_group(summary, out_dir / f"curve_{metric}.png",
+                                                metric))
+        except ValueError:
+            pass  # no run logged this metric
+    return written
