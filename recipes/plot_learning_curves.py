@@ -1,30 +1,20 @@
-"""Fig. 3b: learning curves of several runs, mean ± s.e.m. over runs.
+"""Fig. 3b: learning curves of several runs, mean ± s.e.m. over the seeds of each setting.
 
-Reads each run's ``history.jsonl`` (written by ``maze_sac_vrnn.py``) and plots the periodic
-deterministic evaluation's success rate against environment frames, or, with
-``--metric train_success``, the success of the training episodes themselves.
+Reads each run's ``history.jsonl`` (written by ``maze_sac_vrnn.py``); runs that differ only in
+their seed share one band, runs of different settings get one band each (the settings that
+differ name them). ``--metric``: any periodic-evaluation metric (``success_rate``,
+``z_steerable``, ``z_spread``, ``z_toward_north_west``, ...) or ``train_success``.
 
     python recipes/plot_learning_curves.py runs/paper-seed0 runs/paper-seed1 --out curves.png
+    python recipes/plot_learning_curves.py runs/sweep/*/seed* --metric z_steerable
 """
 
 from __future__ import annotations
 
 import argparse
-import json
 from pathlib import Path
 
-from torchrl_aif.evaluation.plots import plot_learning_curve
-
-
-def load_curve(run_dir: Path, metric: str) -> list[tuple[float, float]]:
-    path = run_dir / "history.jsonl"
-    if not path.exists():
-        raise FileNotFoundError(f"{path} does not exist (is {run_dir} a maze_sac_vrnn run?)")
-    rows = [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
-    if metric == "train_success":
-        return [(r["frames"], float(r["success"])) for r in rows if r["kind"] == "train"]
-    return [(r["frames"], r[metric]) for r in rows if r["kind"] == "eval" and r.get(metric)
-            is not None]
+from torchrl_aif.evaluation.aggregate import aggregate_runs, plot_curves_by_group
 
 
 def main(argv=None):
@@ -33,16 +23,13 @@ def main(argv=None):
     parser.add_argument("--metric", default="success_rate",
                         help="an eval metric of history.jsonl, or train_success")
     parser.add_argument("--out", type=Path, default=Path("learning_curves.png"))
-    parser.add_argument("--random-frames", type=float, default=None)
     args = parser.parse_args(argv)
-    curves = [load_curve(r, args.metric) for r in args.runs]
-    if args.random_frames is None:
-        cfg = json.loads((args.runs[0] / "config.json").read_text())
-        args.random_frames = cfg["collector"]["random_frames"]
-    plot_learning_curve(curves, args.out, ylabel=args.metric.replace("_", " "),
-                        random_frames=args.random_frames,
-                        title=f"{len(curves)} run(s), mean ± s.e.m.")
-    print(f"wrote {args.out}")
+    for run in args.runs:
+        if not (run / "history.jsonl").exists():
+            parser.error(f"{run / 'history.jsonl'} does not exist (is {run} a training run?)")
+    summary = aggregate_runs(args.runs)
+    plot_curves_by_group(summary, args.out, args.metric)
+    print(f"wrote {args.out} ({len(args.runs)} runs in {len(summary['groups'])} setting(s))")
 
 
 if __name__ == "__main__":

@@ -1,0 +1,123 @@
+"""The latent-steering options of the joint loss and of the free energy."""
+
+import pytest
+import torch
+from tensordict import TensorDict
+
+from torchrl_aif.modules import VariationalRNN
+from torchrl_aif.objectives import FreeEnergyLoss
+from torchrl_aif.trainers import HabitualAgent
+
+B, T, H, Z = 2, 5, 32, 4
+
+
+def _agent(**kwargs):
+    torch.manual_seed(0)
+    wm = VariationalRNN.for_pixels(z_dim=Z, hidden_size=H, embed_size=32)
+    return HabitualAgent(wm, action_dim=2, action_high=2.0, hidden=(32, 32), **kwargs)
+
+
+def _batch(mask=None):
+    g = torch.Generator().manual_seed(1)
+    obs = torch.randint(0, 256, (B, T + 1, 16, 16, 16), dtype=torch.uint8, generator=g)
+    td = TensorDict({
+        "observation": obs[:, :-1], ("next", "observation"): obs[:, 1:].clone(),
+        "action": torch.rand(B, T, 2, generator=g) * 4 - 2, "z": torch.rand(B, T, Z, generator=g),
+        "h": torch.zeros(B, T, H), "c": torch.zeros(B, T, H),
+        ("next", "reward"): torch.randn(B, T, 1, generator=g),
+        ("next", "terminated"): torch.zeros(B, T, 1, dtype=torch.bool),
+    }, [B, T])
+    if mask is not None:
+        td.set(("collector", "mask"), mask)
+    return td
+
+
+def _free_energy(loss, td):
+    torch.manual_seed(3)
+    return float(loss(td.clone())["free_energy"])
+
+
+def test_without_score_last_next_the_terminal_frame_is_never_a_target():
+    loss = FreeEnergyLoss(_agent().world_model)
+    td = _batch()
+    other = td.clone()
+    other["next", "observation"][:, -1] = 255 - other["next", "observation"][:, -1]
+    assert _free_energy(loss, td) == _free_energy(loss, other)
+
+
+def test_score_last_next_scores_the_next_frame_of_each_rows_last_valid_entry():
+    loss = FreeEnergyLoss(_agent().world_model, score_last_next=True)
+    mask = torch.tensor([[True] * T, [True, True, True, False, False]])
+    td = _batch(mask)
+    base = _free_energy(loss, td)
+    # row 1 ends at entry 2: its next frame there is scored ...
+    changed = td.clone()
+    changed["next", "observation"][1, 2] = 255 - changed["next", "observation"][1, 2]
+    assert _free_energy(loss, changed) != pytest.approx(base, abs=1e-3)
+    # ... a padded entry's is not, nor (row 0) an entry's whose next frame is the next root one
+    padded = td.clone()
+    padded["next", "observation"][1, 4] = 255 - padded["next", "observation"][1, 4]
+    padded["next", "observation"][0, 1] = 255 - padded["next", "observation"][0, 1]
+    assert _free_energy(loss, padded) == pytest.approx(base, abs=1e-6)
+
+
+@pytest.mark.parametrize("rl_latent, depends", [("prior", False), ("acting", True)])
+def test_the_rl_state_is_built_from_the_stored_acting_latent_only_with_rl_latent_acting(
+        rl_latent, depends):
+    agent = _agent(rl_latent=rl_latent)
+    td = _batch()
+    other = td.clone()
+    other["z"] = -other["z"]
+    torch.manual_seed(5)
+    a = float(agent.loss(td)["loss_qvalue"])
+    torch.manual_seed(5)
+    b = float(agent.loss(other)["loss_qvalue"])
+    assert (a != pytest.approx(b, rel=1e-6)) is depends
+
+
+def test_acting_latent_missing_from_the_batch_is_a_key_error_naming_it():
+    agent = _agent(rl_latent="acting")
+    td = _batch().exclude("z")
+    with pytest.raises(KeyError, match="'z'"):
+        agent.loss(td)
+
+
+def test_consistency_loss_is_weighted_and_trains_actor_and_posterior_not_the_critics():
+    td = _batch()
+    values = {}
+    for w in (1.0, 10.0):
+        agent = _agent(consistency_weight=w)
+        with torch.no_grad():  # a trained actor: its zero-initialised last layer moved
+            agent.actor.net[-1].weight.normal_(0, 0.1, generator=torch.Generator().manual_seed(2))
+        torch.manual_seed(7)
+        losses = agent.loss(td.clone())
+        values[w] = losses["loss_consistency"]
+    assert float(values[10.0]) == pytest.approx(10 * float(values[1.0]), rel=1e-5)
+    # the error is in units of the action bound: at most 2 * (2 high / high)^2 = 8 per step
+    assert 0 < float(values[1.0]) <= 8
+    values[10.0].backward()
+    wm = agent.world_model
+    for part in (agent.actor, wm.posterior, wm.encoder, wm.rnn):
+        assert any(p.grad is not None and p.grad.abs().sum() > 0 for p in part.parameters()), \
+            type(part).__name__
+    assert all(p.grad is None for p in agent.qvalue.parameters())
+    assert all(p.grad is None for p in agent.value.parameters())
+
+
+def test_consistency_loss_is_zero_when_the_actor_already_reproduces_the_action():
+    agent = _agent(consistency_weight=1.0)
+    last = agent.actor.net[-1]  # zero at initialisation: mu = 0, the deterministic action 0
+    assert float(last.weight.abs().sum() + last.bias.abs().sum()) == 0
+    td = _batch()
+    td["action"] = torch.zeros(B, T, 2)
+    assert float(agent.loss(td)["loss_consistency"]) == pytest.approx(0.0, abs=1e-12)
+
+
+@pytest.mark.parametrize("kwargs, message", [
+    ({"rl_latent": "posterior"}, "rl_latent"),
+    ({"consistency_weight": -1.0}, "consistency_weight"),
+    ({"consistency_weight": float("nan")}, "consistency_weight"),
+])
+def test_invalid_latent_steering_options_name_the_option(kwargs, message):
+    with pytest.raises(ValueError, match=message):
+        _agent(**kwargs)
