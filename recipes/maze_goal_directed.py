@@ -13,6 +13,8 @@ episode, with ``c_tau`` under each prediction).
         planner.lr=0.05 planner.goal_weight=4        # the README's measured setting
     python recipes/maze_goal_directed.py run=runs/paper-seed0 episodes=4 planner.compile=true
     python recipes/maze_goal_directed.py run=runs/paper-seed0 episodes=4 planner.mode=cem
+    python recipes/maze_goal_directed.py agent=agents/steer-seed0-40k.pt episodes=4 \
+        planner.iterations=100 planner.lr=0.05     # a released agent, no run directory
 
 The planner's defaults are the paper's (1000 iterations, lr 0.005, goal weight 1).
 """
@@ -73,7 +75,8 @@ class PlannerConfig:
 @dataclass(frozen=True)
 class Config:
     run: str = "runs/maze_sac_vrnn/paper-seed0"  # the habitual run to load
-    out_dir: str | None = None  # default: <run>/goal_directed
+    agent: str | None = None  # a released agent (agents/<name>.pt) to load instead of run
+    out_dir: str | None = None  # default: <run>/goal_directed, or runs/goal_directed/<agent>
     episodes: int = 50
     seed: int = 20_000
     skip_habitual: bool = False
@@ -103,6 +106,21 @@ def load_run(run_dir: Path):
     agent.load_state_dict(state["agent"])
     agent.eval()
     return train_cfg, agent, env, state["counters"]["frames"]
+
+
+def load_agent_file(path: Path):
+    """A released agent (``scripts/release_agent.py``): world model and actor, no run dir."""
+    from torchrl_aif.trainers import load_released_agent
+
+    holder = {}
+
+    def build(config: dict):
+        holder["cfg"] = config_from_dict(TrainConfig, config)
+        holder["env"] = make_eval_env(holder["cfg"])
+        return make_agent(holder["cfg"], holder["env"].observation_spec["observation"].shape)
+
+    agent, _, card = load_released_agent(path, build)
+    return holder["cfg"], agent, holder["env"], card.get("frames")
 
 
 def make_eval_env(train_cfg):
@@ -152,14 +170,21 @@ def plot_predictions(rollout, path, camera: int = 3, max_rows: int = 4):
 def main(argv):
     cfg = apply_overrides(Config(), argv)
     torch.set_num_threads(cfg.num_threads)
-    run_dir = Path(cfg.run)
-    out_dir = Path(cfg.out_dir or run_dir / "goal_directed")
+    if cfg.agent:
+        run_dir = Path(cfg.agent)
+        train_cfg, agent, env, frames = load_agent_file(run_dir)
+        default_out = Path("runs/goal_directed") / run_dir.stem
+    else:
+        run_dir = Path(cfg.run)
+        train_cfg, agent, env, frames = load_run(run_dir)
+        default_out = run_dir / "goal_directed"
+    out_dir = Path(cfg.out_dir or default_out)
     out_dir.mkdir(parents=True, exist_ok=True)
-    train_cfg, agent, env, frames = load_run(run_dir)
     print(f"loaded {run_dir} ({frames} training frames); planner {cfg.planner}")
     planner = make_planner(agent.world_model, cfg.planner)
     rows, results = {}, {"run": str(run_dir), "training_frames": frames,
-                         "planner": dataclasses.asdict(cfg.planner), "episodes": cfg.episodes}
+                         "planner": dataclasses.asdict(cfg.planner), "episodes": cfg.episodes,
+                         "seed": cfg.seed}
     if not cfg.skip_habitual:
         summary, records = evaluate_policy(env, agent.policy(), cfg.episodes, cfg.seed,
                                            progress="habitual")

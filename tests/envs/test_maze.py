@@ -434,3 +434,29 @@ def test_draw_layout_returns_the_axes_with_every_item():
     labels = {t.get_text() for t in ax.texts}
     assert {"start", "south-east", "north-west", "south\neast\nblock"} <= labels
     plt.close(fig)
+
+
+def test_dropped_envs_release_their_pybullet_clients():
+    import gc
+
+    import pybullet
+
+    clients = []
+    for _ in range(200):
+        env = MazeEnv()
+        clients.append(env._client)
+        del env  # never closed
+    gc.collect()
+    alive = sum(pybullet.isConnected(physicsClientId=c) for c in clients)
+    assert alive <= 1
+
+
+def test_calls_after_close_are_runtime_errors_naming_close():
+    env = MazeEnv()
+    env.reset(seed=0)
+    env.close()
+    env.close()  # closing twice is harmless
+    with pytest.raises(RuntimeError, match="after close"):
+        env.step(np.zeros(2))
+    with pytest.raises(RuntimeError, match="after close"):
+        env.reset(seed=0)

@@ -76,6 +76,7 @@ Examples:
 from __future__ import annotations
 
 import math
+import weakref
 
 import gymnasium as gym
 import numpy as np
@@ -165,6 +166,8 @@ class MazeEnv(gym.Env):
         self.action_space = gym.spaces.Box(-MAX_ACTION, MAX_ACTION, (2,), np.float32)
 
         self._client = p.connect(p.DIRECT)
+        # A dropped env releases its PyBullet client (and its ~28 MiB) when collected.
+        self._finalizer = weakref.finalize(self, _disconnect, self._client)
         self._build_world()
         self._camera_height = 2 * r + 0.01
         self._near = 0.1 * r
@@ -343,7 +346,12 @@ class MazeEnv(gym.Env):
             if goal.contains(self._position):
                 self._visited[i] = True
 
+    def _check_open(self, what: str):
+        if getattr(self, "_client", None) is None:
+            raise RuntimeError(f"MazeEnv.{what}() called after close(); make a new env")
+
     def reset(self, *, seed: int | None = None, options: dict | None = None):
+        self._check_open("reset")
         super().reset(seed=seed)
         options = {} if options is None else dict(options)
         unknown = set(options) - {"goal", "position"}
@@ -366,6 +374,7 @@ class MazeEnv(gym.Env):
         return self._render_cameras(self._position), self._info(False)
 
     def step(self, action):
+        self._check_open("step")
         if self._goal_index is None:
             raise RuntimeError("MazeEnv.step() called before reset()")
         try:
@@ -402,9 +411,16 @@ class MazeEnv(gym.Env):
 
     def close(self):
         if getattr(self, "_client", None) is not None:
-            p.disconnect(physicsClientId=self._client)
+            self._finalizer()  # disconnects once, whether closed or collected first
             self._client = None
         super().close()
+
+
+def _disconnect(client: int) -> None:
+    try:
+        p.disconnect(physicsClientId=client)
+    except Exception:  # already gone (interpreter shutdown)
+        pass
 
 
 # -- top-down picture ------------------------------------------------------------------------------

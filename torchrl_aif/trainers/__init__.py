@@ -1,5 +1,6 @@
-"""The learning phase: the integrated agent and its joint update step."""
+"""The learning phase: the integrated agent, its joint update step, released agents."""
 
 from torchrl_aif.trainers.agent import HabitualAgent, JointUpdater
+from torchrl_aif.trainers.release import load_released_agent, release_agent
 
-__all__ = ["HabitualAgent", "JointUpdater"]
+__all__ = ["HabitualAgent", "JointUpdater", "load_released_agent", "release_agent"]

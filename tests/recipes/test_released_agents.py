@@ -1,0 +1,79 @@
+"""Released agents: the committed files load, match their cards and take a planned step."""
+
+import hashlib
+import json
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+from torchrl.envs.utils import ExplorationType, set_exploration_type
+
+from torchrl_aif.trainers import load_released_agent, release_agent
+
+ROOT = Path(__file__).resolve().parents[2]
+AGENTS = sorted((ROOT / "agents").glob("*.pt"))
+sys.path.insert(0, str(ROOT / "recipes"))
+from maze_goal_directed import PlannerConfig, load_agent_file, make_planner  # noqa: E402
+from maze_sac_vrnn import Config, make_agent  # noqa: E402
+
+from torchrl_aif.utils import apply_overrides  # noqa: E402
+from torchrl_aif.utils.config import config_to_dict  # noqa: E402
+
+
+def _small_config():
+    return apply_overrides(Config(), ["model.z_dim=4", "model.hidden_size=16",
+                                      "model.embed_size=16", "model.mlp_size=16",
+                                      "model.sac_hidden=(16,16)"])
+
+
+CARD = {"seed": 3, "frames": 123, "command": "python recipes/maze_sac_vrnn.py seed=3",
+        "layout": "paper", "commit": "0" * 40}
+
+
+def test_release_round_trip_gives_the_same_actions_and_rejects_a_changed_file(tmp_path):
+    cfg = _small_config()
+    torch.manual_seed(0)
+    agent = make_agent(cfg, (16, 16, 16))
+    with torch.no_grad():
+        agent.actor.net[-1].weight.normal_()
+    path = release_agent(agent, config_to_dict(cfg), tmp_path / "a.pt", CARD)
+    card = json.loads(path.with_suffix(".json").read_text())
+    assert card["sha256"] == hashlib.sha256(path.read_bytes()).hexdigest()
+    assert {k: card[k] for k in CARD} == CARD
+    seen = {}
+
+    def build(config):
+        seen["config"] = config
+        return make_agent(cfg, (16, 16, 16))
+
+    loaded, config, _ = load_released_agent(path, build)
+    assert seen["config"] == config == config_to_dict(cfg)
+    h = torch.randn(5, 16)
+    assert torch.equal(loaded.actor.sample(h, deterministic=True)[0],
+                       agent.actor.sample(h, deterministic=True)[0])
+    path.write_bytes(path.read_bytes() + b"x")
+    with pytest.raises(ValueError, match="does not match its card"):
+        load_released_agent(path, lambda c: agent)
+
+
+def test_the_results_agents_are_committed():
+    assert AGENTS, "no released agent under agents/"
+
+
+@pytest.mark.parametrize("path", AGENTS, ids=[p.stem for p in AGENTS])
+def test_every_committed_agent_loads_and_takes_one_planned_step(path):
+    assert path.stat().st_size <= 10e6
+    card = json.loads(path.with_suffix(".json").read_text())
+    for key in ("seed", "frames", "command", "layout", "commit", "sha256"):
+        assert card.get(key) is not None, key
+    train_cfg, agent, env, frames = load_agent_file(path)
+    assert frames == card["frames"]
+    planner = make_planner(agent.world_model, PlannerConfig(iterations=2, num_candidates=2))
+    policy = agent.policy(planner)
+    td = env.reset()
+    with set_exploration_type(ExplorationType.DETERMINISTIC), torch.no_grad():
+        td = policy(td)
+    env.close()
+    assert td["action"].shape == (2,) and torch.isfinite(td["action"]).all()
+    assert torch.isfinite(td["plan_free_energy"]).all()
