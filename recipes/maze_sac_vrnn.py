@@ -36,7 +36,15 @@ from torchrl_aif.evaluation.plots import plot_learning_curve, plot_trajectories
 from torchrl_aif.modules import VariationalRNN, make_state_primer
 from torchrl_aif.trainers import HabitualAgent, JointUpdater
 from torchrl_aif.utils import CheckpointManager, apply_overrides, config_from_dict
-from torchrl_aif.utils.config import ConfigError, config_to_dict, run_cli
+from torchrl_aif.utils.config import (
+    ConfigError,
+    check_device,
+    config_to_dict,
+    finite,
+    require,
+    run_cli,
+)
+from torchrl_aif.utils.run_dir import RunLock, StopSignals, claim_run_dir
 
 
 # --- configuration: the paper's values as defaults ------------------------------------------
@@ -97,6 +105,7 @@ class Config:
     num_threads: int = 1  # torch CPU threads; 1 avoids OpenMP spin on small, busy CPUs
     run_dir: str | None = None  # default: runs/maze_sac_vrnn/<preset>-seed<seed>
     resume: str | None = None  # a run directory to continue from its last checkpoint
+    overwrite: bool = False  # start afresh in a run_dir holding a run (the old one moved aside)
     logger: Literal["wandb", "csv", "none"] = "wandb"
     wandb_project: str = "torchrl_aif"
     checkpoint_every: int = 20_000
@@ -124,6 +133,10 @@ PRESETS = {
 }
 
 
+#: What a resumed run cannot change: the networks' shapes and the buffer's capacity.
+FIXED_ON_RESUME = ("model", "replay.max_episodes", "replay.on_disk", "max_steps")
+
+
 def parse_config(argv: list[str]) -> Config:
     presets = [a.split("=", 1)[1] for a in argv if a.startswith("preset=")]
     preset = presets[-1] if presets else "paper"
@@ -131,12 +144,63 @@ def parse_config(argv: list[str]) -> Config:
         raise ConfigError(f"unknown preset {preset!r} (known: {sorted(PRESETS)})")
     resume = [a.split("=", 1)[1] for a in argv if a.startswith("resume=")]
     if resume:  # a resumed run keeps its saved configuration, plus explicit overrides
-        saved = json.loads((Path(resume[-1]) / "config.json").read_text())
-        cfg = config_from_dict(Config, saved)
+        path = Path(resume[-1]) / "config.json"
+        if not path.exists():
+            raise ConfigError(f"resume={resume[-1]}: no run there ({path} does not exist)")
+        try:
+            saved = config_from_dict(Config, json.loads(path.read_text()))
+        except (json.JSONDecodeError, TypeError) as err:
+            raise ConfigError(f"resume={resume[-1]}: {path} is damaged ({err})") from None
         rest = [a for a in argv if not a.startswith(("resume=", "preset=", "run_dir="))]
-        cfg = apply_overrides(cfg, rest)
+        cfg = apply_overrides(saved, rest)
+        for key in FIXED_ON_RESUME:
+            old, new = _get(saved, key), _get(cfg, key)
+            if old != new:
+                raise ConfigError(f"{key} cannot change on resume (saved {old!r}, asked "
+                                  f"{new!r}): start a new run for it")
         return dataclasses.replace(cfg, resume=resume[-1], run_dir=resume[-1])
     return apply_overrides(Config(), PRESETS[preset] + list(argv))
+
+
+def _get(cfg, dotted: str):
+    for part in dotted.split("."):
+        cfg = getattr(cfg, part)
+    return cfg
+
+
+def validate_config(cfg: Config) -> Config:
+    """Every value in range, the device present; raises ``ConfigError`` naming the key."""
+    c, r, m, o, e = cfg.collector, cfg.replay, cfg.model, cfg.optim, cfg.eval
+    positive_ints = {
+        "collector.total_frames": c.total_frames, "collector.frames_per_batch":
+        c.frames_per_batch, "collector.update_every": c.update_every, "checkpoint_every":
+        cfg.checkpoint_every, "eval.every_frames": e.every_frames, "eval.episodes": e.episodes,
+        "eval.final_episodes": e.final_episodes, "replay.max_episodes": r.max_episodes,
+        "replay.num_slices": r.num_slices, "replay.slice_len": r.slice_len, "model.z_dim":
+        m.z_dim, "model.hidden_size": m.hidden_size, "model.embed_size": m.embed_size,
+        "model.mlp_size": m.mlp_size, "max_steps": cfg.max_steps, "num_threads": cfg.num_threads}
+    for key, v in positive_ints.items():
+        require(v >= 1, key, v, "an integer >= 1")
+    require(c.random_frames >= 0, "collector.random_frames", c.random_frames, "an integer >= 0")
+    require(c.frames_per_batch % c.update_every == 0, "collector.frames_per_batch",
+            c.frames_per_batch, f"a multiple of collector.update_every ({c.update_every})")
+    require(len(m.sac_hidden) >= 1 and min(m.sac_hidden) >= 1, "model.sac_hidden",
+            m.sac_hidden, "one or more widths >= 1")
+    for key, v in {"optim.lr": o.lr, "optim.alpha_lr": o.alpha_lr,
+                   "optim.init_alpha": o.init_alpha}.items():
+        require(finite(v) and v > 0, key, v, "a finite number > 0")
+    require(finite(o.gamma) and 0 <= o.gamma < 1, "optim.gamma", o.gamma, "0 <= gamma < 1")
+    require(finite(o.tau) and 0 < o.tau <= 1, "optim.tau", o.tau, "0 < tau <= 1")
+    require(o.max_grad_norm is None or (finite(o.max_grad_norm) and o.max_grad_norm > 0),
+            "optim.max_grad_norm", o.max_grad_norm, "a finite number > 0, or none")
+    require(finite(c.ou_theta) and 0 < c.ou_theta <= 1, "collector.ou_theta", c.ou_theta,
+            "0 < theta <= 1")
+    require(finite(m.kl_weight) and m.kl_weight >= 0, "model.kl_weight", m.kl_weight,
+            "a finite number >= 0")
+    require(finite(m.consistency_weight) and m.consistency_weight >= 0,
+            "model.consistency_weight", m.consistency_weight, "a finite number >= 0")
+    check_device("device", cfg.device)
+    return cfg
 
 
 # --- builders ------------------------------------------------------------------------------
@@ -185,10 +249,25 @@ def set_rng_state(state: dict) -> None:
 
 # --- the run -------------------------------------------------------------------------------
 def main(argv: list[str]) -> dict:
-    cfg = parse_config(argv)
+    cfg = validate_config(parse_config(argv))  # nothing is written before this passes
     run_dir = Path(cfg.run_dir or f"runs/maze_sac_vrnn/{cfg.preset}-seed{cfg.seed}")
-    run_dir.mkdir(parents=True, exist_ok=True)
-    saved = {**config_to_dict(cfg), "resume": None, "run_dir": str(run_dir)}
+    if cfg.resume and CheckpointManager(run_dir).latest() is None:
+        raise ConfigError(f"resume={run_dir}: no checkpoint there to resume from; start a new "
+                          f"run with run_dir={run_dir} overwrite=true")
+    lock = RunLock(run_dir).acquire()
+    try:
+        return run(cfg, run_dir)
+    finally:
+        lock.release()
+
+
+def run(cfg: Config, run_dir: Path) -> dict:
+    if not cfg.resume:
+        moved = claim_run_dir(run_dir, cfg.overwrite)
+        if moved:
+            print(f"overwrite=true: the previous run in {run_dir} was moved to {moved}")
+    saved = {**config_to_dict(cfg), "resume": None, "overwrite": False,
+             "run_dir": str(run_dir)}
     (run_dir / "config.json.tmp").write_text(json.dumps(saved, indent=2))
     (run_dir / "config.json.tmp").replace(run_dir / "config.json")
     print(json.dumps(config_to_dict(cfg), indent=2))
@@ -228,14 +307,27 @@ def main(argv: list[str]) -> dict:
             frames_per_batch=c.frames_per_batch, total_frames=remaining,
             policy_device=cfg.device, storing_device="cpu", env_device="cpu",
             auto_register_policy_transforms=False)
-        train(cfg, run_dir, collector, updater, policy, eval_env, replay_buffer, checkpoints,
-              counters, history, logger)
+        with StopSignals() as stop:
+            train(cfg, run_dir, collector, updater, policy, eval_env, replay_buffer, checkpoints,
+                  counters, history, logger, stop)
         collector.shutdown()
+        if stop.requested is not None:
+            close_logger(logger)
+            eval_env.close()
+            print(f"stopped by signal at {counters['frames']} frames; checkpoint written, "
+                  f"continue with resume={run_dir}", flush=True)
+            raise SystemExit(stop.exit_code)
     return finish(cfg, run_dir, agent, policy, eval_env, history, logger)
 
 
+def close_logger(logger) -> None:
+    experiment = getattr(logger, "experiment", None)
+    if logger is not None and hasattr(experiment, "finish"):  # wandb
+        experiment.finish()
+
+
 def train(cfg, run_dir, collector, updater, policy, eval_env, replay_buffer, checkpoints,
-          counters, history, logger):
+          counters, history, logger, stop=None):
     c = cfg.collector
     bar = tqdm.tqdm(total=c.total_frames, initial=counters["frames"], unit="frame",
                     disable=not cfg.progress, dynamic_ncols=True)
@@ -290,6 +382,11 @@ def train(cfg, run_dir, collector, updater, policy, eval_env, replay_buffer, che
                 // cfg.checkpoint_every or counters["frames"] >= c.total_frames:
             save_checkpoint(checkpoints, updater, replay_buffer, counters, history)
             write_history(run_dir, history)
+        elif stop is not None and stop.requested is not None:  # SIGINT / SIGTERM
+            save_checkpoint(checkpoints, updater, replay_buffer, counters, history)
+            write_history(run_dir, history)
+        if stop is not None and stop.requested is not None:
+            break
     bar.close()
 
 
@@ -325,10 +422,13 @@ def finish(cfg, run_dir, agent, policy, eval_env, history, logger) -> dict:
         json_safe({**result, "episodes": records_to_json(records)}), indent=2))
     evals = [(h["frames"], h["success_rate"]) for h in history if h["kind"] == "eval"]
     train_eps = [(h["frames"], float(h["success"])) for h in history if h["kind"] == "train"]
-    plot_learning_curve([evals or train_eps], run_dir / "learning_curve.png",
-                        random_frames=cfg.collector.random_frames,
-                        ylabel="deterministic eval success rate" if evals else "train success",
-                        title=f"maze, seed {cfg.seed}")
+    if evals or train_eps:
+        plot_learning_curve([evals or train_eps], run_dir / "learning_curve.png",
+                            random_frames=cfg.collector.random_frames,
+                            ylabel="deterministic eval success rate" if evals else
+                            "train success", title=f"maze, seed {cfg.seed}")
+    else:
+        print("no training episode ended and no evaluation ran: no learning curve")
     layout = dataclasses.replace(MazeLayout.paper(), max_steps=cfg.max_steps)
     plot_trajectories(layout, {"habitual": records}, run_dir / "trajectories.png")
     print(json.dumps(result, indent=2))

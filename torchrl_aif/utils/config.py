@@ -95,6 +95,35 @@ def _set(node, path: list[str], text: str, full_key: str):
                                                    full_key)})
 
 
+def require(ok: bool, key: str, value, allowed: str) -> None:
+    """Raise :class:`ConfigError` naming ``key``, its ``value`` and the ``allowed`` range."""
+    if not ok:
+        raise ConfigError(f"{key}={value!r} is out of range: expected {allowed}")
+
+
+def finite(x) -> bool:
+    import math
+
+    return isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x)
+
+
+def check_device(key: str, device: str) -> None:
+    """``cpu``, or ``cuda`` / ``cuda:<i>`` where such a GPU is present."""
+    import torch
+
+    if device == "cpu":
+        return
+    if device == "cuda" or device.startswith("cuda:"):
+        index = device.partition(":")[2]
+        if not torch.cuda.is_available():
+            raise ConfigError(f"{key}={device!r}: no CUDA device on this machine (use cpu)")
+        if index and (not index.isdigit() or int(index) >= torch.cuda.device_count()):
+            raise ConfigError(f"{key}={device!r}: this machine has "
+                              f"{torch.cuda.device_count()} CUDA device(s)")
+        return
+    raise ConfigError(f"{key}={device!r}: expected cpu, cuda or cuda:<index>")
+
+
 def config_to_dict(config) -> dict:
     return dataclasses.asdict(config)
 

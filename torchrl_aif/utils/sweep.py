@@ -133,6 +133,9 @@ def _execute(spec: RunSpec, cpus: int) -> dict:
            "MPLBACKEND": "Agg", "WANDB_SILENT": "true"}
     env.setdefault("WANDB_MODE", "offline")
     cmd = spec.command()
+    if spec.stage == "train" and before == "new" and any(
+            (run_dir / n).exists() for n in ("config.json", "history.jsonl")):
+        cmd.append("overwrite=true")  # killed before its first checkpoint: nothing to keep
     if spec.stage == "train" and not any(a.startswith("num_threads=") for a in cmd):
         cmd.append(f"num_threads={cpus}")
     if spec.stage == "train" and not any(a.startswith("progress=") for a in cmd) \
