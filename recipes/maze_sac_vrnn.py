@@ -18,6 +18,7 @@ import dataclasses
 import functools
 import json
 import random
+import shutil
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -35,7 +36,7 @@ from torchrl_aif.evaluation.steerability import maze_steerability
 from torchrl_aif.evaluation.plots import plot_learning_curve, plot_trajectories
 from torchrl_aif.modules import VariationalRNN, make_state_primer
 from torchrl_aif.trainers import HabitualAgent, JointUpdater
-from torchrl_aif.utils import CheckpointManager, apply_overrides, config_from_dict
+from torchrl_aif.utils import CheckpointError, CheckpointManager, apply_overrides, config_from_dict
 from torchrl_aif.utils.config import (
     ConfigError,
     check_device,
@@ -281,6 +282,8 @@ def run(cfg: Config, run_dir: Path) -> dict:
     agent = make_agent(cfg, eval_env.observation_spec["observation"].shape)
     policy = agent.policy()
     capacity = replay_capacity(cfg.replay.max_episodes, cfg.max_steps)
+    if cfg.resume and cfg.replay.on_disk:  # stale memory-mapped storage; the checkpoint has it
+        shutil.rmtree(run_dir / "replay_storage", ignore_errors=True)
     replay_buffer = make_sequence_replay_buffer(
         capacity, cfg.replay.num_slices, cfg.replay.slice_len,
         scratch_dir=str(run_dir / "replay_storage") if cfg.replay.on_disk else None)
@@ -290,13 +293,16 @@ def run(cfg: Config, run_dir: Path) -> dict:
     counters = {"frames": 0, "episodes": 0, "traj_offset": 0, "resumes": 0}
     history: list[dict] = []  # one record per training episode / evaluation, for the curves
     if cfg.resume:
-        state = checkpoints.load(replay_buffer)
+        try:
+            state = checkpoints.load(replay_buffer)
+        except CheckpointError as err:
+            raise ConfigError(f"resume={run_dir}: {err}") from None
         agent.load_state_dict(state["agent"])
         updater.load_state_dict(state["updater"])
         counters, history = state["counters"], state["history"]
         counters["resumes"] += 1
         set_rng_state(state["rng"])
-        print(f"resumed from {checkpoints.latest()} at {counters['frames']} frames")
+        print(f"resumed from {checkpoints.loaded} at {counters['frames']} frames")
     write_history(run_dir, history)
 
     c = cfg.collector

@@ -121,8 +121,9 @@ def test_a_run_killed_with_sigkill_resumes_from_its_last_checkpoint(tmp_path):
     kept = [(h["kind"], h["frames"]) for h in history[: len(before["history"])]]
     assert kept == [(h["kind"], h["frames"]) for h in before["history"]]
     from torchrl_aif.data import make_sequence_replay_buffer
+    from torchrl_aif.utils.checkpoint import load_replay
     rb = make_sequence_replay_buffer(2000)
-    rb.loads(path / "replay_buffer")
+    load_replay(rb, path / "replay")
     assert len(rb) == 900
     traj = rb.storage[:900].get(("collector", "traj_ids"))
     # trajectory ids restart above the pre-kill ones, so no slice joins two episodes

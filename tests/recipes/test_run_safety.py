@@ -155,3 +155,44 @@ def test_a_signal_checkpoints_the_interrupted_frame_count_and_the_run_resumes(tm
     assert resumed.returncode == 0, resumed.stderr[-3000:]
     assert f"at {stopped_at} frames" in resumed.stdout
     assert json.loads((run_dir / "evaluation.json").read_text())["frames"] >= 900
+
+
+def test_an_on_disk_buffer_run_killed_with_sigkill_resumes_and_extends(tmp_path):
+    run_dir = tmp_path / "run"
+    proc = _start(run_dir, "replay.on_disk=true", "collector.total_frames=450",
+                  "checkpoint_every=150")
+    pointer = run_dir / "checkpoints" / "latest"
+    deadline = time.time() + 240
+    while time.time() < deadline and proc.poll() is None and not pointer.exists():
+        time.sleep(0.2)
+    assert proc.poll() is None, "the run ended before it could be killed"
+    proc.kill()
+    proc.communicate()
+    assert (run_dir / "replay_storage").exists()
+    out = _run(f"resume={run_dir}", "progress=false")
+    assert out.returncode == 0, out.stderr[-3000:]
+    assert "resumed from" in out.stdout
+    assert json.loads((run_dir / "evaluation.json").read_text())["frames"] == 450
+    name = pointer.read_text().strip()
+    manifest = json.loads((run_dir / "checkpoints" / name / "manifest.json").read_text())
+    assert manifest["frames"] == 450 and manifest["replay"]["frames"] == 450
+
+
+def test_a_damaged_newest_checkpoint_resumes_from_the_previous_one_and_never_loses_frames(
+        tmp_path):
+    run_dir = tmp_path / "run"
+    out = _run(*SMOKE, f"run_dir={run_dir}", "checkpoint_every=150")
+    assert out.returncode == 0, out.stderr[-3000:]
+    ckpts = run_dir / "checkpoints"
+    assert sorted(p.name for p in ckpts.iterdir() if p.is_dir()) == [
+        "frames_000000150", "frames_000000300"]
+    obs = ckpts / "frames_000000300" / "replay" / "storage" / "observation.memmap"
+    obs.write_bytes(obs.read_bytes()[: obs.stat().st_size // 2])
+    resumed = _run(f"resume={run_dir}", "collector.total_frames=450", "progress=false")
+    assert resumed.returncode == 0, resumed.stderr[-3000:]
+    assert "older checkpoint frames_000000150" in resumed.stderr
+    assert "observation.memmap" in resumed.stderr and "at 150 frames" in resumed.stdout
+    for name in [p.name for p in ckpts.iterdir() if p.is_dir()]:
+        (ckpts / name / "state.pt").write_bytes(b"")
+    broken = _run(f"resume={run_dir}", "collector.total_frames=600", "progress=false")
+    assert broken.returncode == 2 and "no valid checkpoint" in broken.stderr
