@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import os
 import sys
 import time
 from dataclasses import dataclass, field
@@ -45,13 +46,14 @@ from torchrl_aif.evaluation import (  # noqa: E402
     episode_record,
     evaluate_policy,
     json_safe,
+    records_from_json,
     records_to_json,
 )
 from torchrl_aif.evaluation.plots import plot_trajectories  # noqa: E402
 from torchrl_aif.modules import make_state_primer  # noqa: E402
 from torchrl_aif.planners import ActiveInferencePlanner, CEMLatentPlanner  # noqa: E402
 from torchrl_aif.utils import CheckpointManager, apply_overrides, config_from_dict  # noqa: E402
-from torchrl_aif.utils.config import run_cli  # noqa: E402
+from torchrl_aif.utils.config import ConfigError, run_cli  # noqa: E402
 
 
 @dataclass(frozen=True)
@@ -80,6 +82,7 @@ class Config:
     episodes: int = 50
     seed: int = 20_000
     skip_habitual: bool = False
+    overwrite: bool = False  # discard an interrupted evaluation with other settings in out_dir
     num_threads: int = 1
     planner: PlannerConfig = field(default_factory=PlannerConfig)
 
@@ -121,6 +124,41 @@ def load_agent_file(path: Path):
 
     agent, _, card = load_released_agent(path, build)
     return holder["cfg"], agent, holder["env"], card.get("frames")
+
+
+def resume_progress(path: Path, settings: dict, overwrite: bool):
+    """Episodes already played by an interrupted evaluation with the same settings, and a
+    writer that appends each new episode to ``progress.jsonl`` as it finishes."""
+    done = {"habitual": [], "goal_directed": []}
+    if path.exists():
+        lines = [json.loads(x) for x in path.read_text().splitlines() if x.strip()]
+        if lines and lines[0].get("settings") != json.loads(json.dumps(settings)):
+            if not overwrite:
+                raise ConfigError(f"{path} holds an evaluation with other settings "
+                                  f"({lines[0].get('settings')}); choose another out_dir or "
+                                  "pass overwrite=true to discard it")
+            lines = []
+        for line in lines[1:]:
+            done[line["policy"]].append(line["record"])
+        done = {k: records_from_json(v) for k, v in done.items()}
+        if any(done.values()):
+            print(f"resuming the evaluation in {path}: " + ", ".join(
+                f"{len(v)} {k} episode(s) done" for k, v in done.items()))
+        if not lines:
+            path.unlink()
+    if not path.exists():
+        path.write_text(json.dumps({"settings": settings}) + "\n")
+
+    def save(policy: str):
+        def on_episode(index, record):
+            with open(path, "a") as f:
+                f.write(json.dumps(json_safe({"policy": policy, "index": index,
+                                              "record": records_to_json([record])[0]})) + "\n")
+                f.flush()
+                os.fsync(f.fileno())
+        return on_episode
+
+    return done, save
 
 
 def make_eval_env(train_cfg):
@@ -170,29 +208,45 @@ def plot_predictions(rollout, path, camera: int = 3, max_rows: int = 4):
 def main(argv):
     cfg = apply_overrides(Config(), argv)
     torch.set_num_threads(cfg.num_threads)
+    if cfg.episodes < 1:
+        raise ConfigError(f"episodes={cfg.episodes} is out of range: expected an integer >= 1")
     if cfg.agent:
         run_dir = Path(cfg.agent)
+        if not run_dir.exists():
+            raise ConfigError(f"agent={cfg.agent}: no such file (released agents are in "
+                              "agents/)")
         train_cfg, agent, env, frames = load_agent_file(run_dir)
         default_out = Path("runs/goal_directed") / run_dir.stem
     else:
         run_dir = Path(cfg.run)
+        if not (run_dir / "config.json").exists():
+            raise ConfigError(f"run={cfg.run}: no training run there ({run_dir / 'config.json'}"
+                              " does not exist)")
         train_cfg, agent, env, frames = load_run(run_dir)
         default_out = run_dir / "goal_directed"
+    try:
+        planner = make_planner(agent.world_model, cfg.planner)
+    except ValueError as err:
+        raise ConfigError(f"planner: {err}") from None
     out_dir = Path(cfg.out_dir or default_out)
     out_dir.mkdir(parents=True, exist_ok=True)
     print(f"loaded {run_dir} ({frames} training frames); planner {cfg.planner}")
-    planner = make_planner(agent.world_model, cfg.planner)
+    settings = {"run": str(run_dir), "planner": dataclasses.asdict(cfg.planner),
+                "episodes": cfg.episodes, "seed": cfg.seed}
+    done, save = resume_progress(out_dir / "progress.jsonl", settings, cfg.overwrite)
     rows, results = {}, {"run": str(run_dir), "training_frames": frames,
                          "planner": dataclasses.asdict(cfg.planner), "episodes": cfg.episodes,
                          "seed": cfg.seed}
     if not cfg.skip_habitual:
         summary, records = evaluate_policy(env, agent.policy(), cfg.episodes, cfg.seed,
-                                           progress="habitual")
+                                           progress="habitual", done=done["habitual"],
+                                           on_episode=save("habitual"), torch_seed=cfg.seed)
         results["habitual"], rows["habitual"] = summary, records
         print("habitual:", json.dumps(json_safe(summary)))
     t0 = time.perf_counter()
     summary, records = evaluate_policy(env, agent.policy(planner), cfg.episodes, cfg.seed,
-                                       progress="goal-directed")
+                                       progress="goal-directed", done=done["goal_directed"],
+                                       on_episode=save("goal_directed"), torch_seed=cfg.seed)
     results["goal_directed"], rows["goal-directed"] = summary, records
     results["goal_directed_wall_seconds"] = time.perf_counter() - t0
     print("goal-directed:", json.dumps(json_safe(summary)))

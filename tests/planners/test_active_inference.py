@@ -478,3 +478,44 @@ def test_goal_from_replay_raises_lookup_error_when_the_goal_was_never_reached():
         goal_from_replay(_frames(), 2)
     with pytest.raises(LookupError, match="empty"):
         goal_from_replay(TensorDictReplayBuffer(storage=LazyTensorStorage(4)), 0)
+
+
+@pytest.mark.parametrize("bad", [float("nan"), float("inf")])
+def test_non_finite_goals_are_errors_naming_where_the_goal_came_from(bad):
+    from torchrl_aif.modules import VariationalRNN
+    from torchrl_aif.planners import ActiveInferencePlanner
+
+    wm = VariationalRNN.for_vectors(3, z_dim=2, hidden_size=8)
+    goal = torch.tensor([0.0, bad, 1.0])
+    with pytest.raises(ValueError, match="fixed goal=.*NaN or inf"):
+        ActiveInferencePlanner(wm, goal=goal, iterations=1, num_candidates=1)
+    planner = ActiveInferencePlanner(wm, goal_key="goal_observation", iterations=1,
+                                     num_candidates=1)
+    td = TensorDict({"observation": torch.zeros(3), "goal_observation": goal,
+                     "belief_h": torch.zeros(8), "belief_c": torch.zeros(8),
+                     "h": torch.zeros(8), "c": torch.zeros(8), "z": torch.zeros(2)}, [])
+    with pytest.raises(ValueError, match="key 'goal_observation'.*NaN or inf"):
+        planner(td)
+
+
+def test_a_missing_observation_key_is_a_key_error_naming_it():
+    from torchrl_aif.modules import VariationalRNN
+    from torchrl_aif.planners import ActiveInferencePlanner
+
+    wm = VariationalRNN.for_vectors(3, z_dim=2, hidden_size=8)
+    planner = ActiveInferencePlanner(wm, goal=torch.zeros(3), observation_key="obs",
+                                     iterations=1, num_candidates=1)
+    td = TensorDict({"observation": torch.zeros(3), "h": torch.zeros(8), "c": torch.zeros(8)},
+                    [])
+    with pytest.raises(KeyError, match="'obs'.*observation_key="):
+        planner(td)
+
+
+@pytest.mark.parametrize("lr", [float("nan"), float("inf"), 0.0])
+def test_a_non_finite_or_zero_learning_rate_is_refused(lr):
+    from torchrl_aif.modules import VariationalRNN
+    from torchrl_aif.planners import ActiveInferencePlanner
+
+    wm = VariationalRNN.for_vectors(3, z_dim=2, hidden_size=8)
+    with pytest.raises(ValueError, match="lr"):
+        ActiveInferencePlanner(wm, goal=torch.zeros(3), lr=lr)

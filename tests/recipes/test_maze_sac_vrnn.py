@@ -86,6 +86,34 @@ def test_smoke_preset_runs_end_to_end_and_writes_its_outputs(tmp_path):
     for name in ("fig3c_trajectories.png", "fig3d_predictions.png"):
         assert (out_dir / name).stat().st_size > 0, name
 
+    # Each episode is saved as it ends: an evaluation cut after its first episode resumes and
+    # gives the same records as the uninterrupted one (same env resets, same torch seeds).
+    gd = [sys.executable, str(ROOT / "recipes" / "maze_goal_directed.py"), f"run={run_dir}",
+          "episodes=2", "planner.iterations=3", "planner.warm_start=true",
+          "planner.early_stop=true", "planner.early_stop_window=1", f"out_dir={out_dir}"]
+    progress = (out_dir / "progress.jsonl").read_text().splitlines()
+    assert len(progress) == 1 + 4  # the settings, then 2 habitual and 2 planned episodes
+    (out_dir / "progress.jsonl").write_text("\n".join(progress[:2]) + "\n")
+    (out_dir / "goal_directed.json").unlink()
+    out = subprocess.run(gd, capture_output=True, text=True, timeout=300, env=ENV, cwd=ROOT)
+    assert out.returncode == 0, out.stderr[-3000:]
+    assert "1 habitual episode(s) done" in out.stdout
+    again = json.loads((out_dir / "goal_directed.json").read_text())
+    def untimed(records):
+        return {k: [{f: v for f, v in r.items() if f != "planning_seconds"} for r in rows]
+                for k, rows in records.items()}
+    assert untimed(again["records"]) == untimed(result["records"])
+    # other settings into the same out_dir, or a run that does not exist: exit 2
+    out = subprocess.run(gd[:-1] + [f"out_dir={out_dir}", "seed=5"], capture_output=True,
+                         text=True, timeout=300, env=ENV, cwd=ROOT)
+    assert out.returncode == 2 and "other settings" in out.stderr
+    typo = tmp_path / "no_such_run"
+    out = subprocess.run([sys.executable, str(ROOT / "recipes" / "maze_goal_directed.py"),
+                          f"run={typo}"], capture_output=True, text=True, timeout=300, env=ENV,
+                         cwd=ROOT)
+    assert out.returncode == 2 and "no training run there" in out.stderr
+    assert not typo.exists()
+
 
 def test_a_run_killed_with_sigkill_resumes_from_its_last_checkpoint(tmp_path):
     run_dir = tmp_path / "killed"

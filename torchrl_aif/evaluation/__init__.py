@@ -5,9 +5,11 @@ from torchrl_aif.evaluation.metrics import (
     episode_record,
     evaluate_policy,
     json_safe,
+    records_from_json,
     records_to_json,
     summarize,
 )
 
-__all__ = ["EpisodeRecord", "episode_record", "evaluate_policy", "json_safe", "records_to_json",
+__all__ = ["EpisodeRecord", "episode_record", "evaluate_policy", "json_safe", "records_from_json",
+           "records_to_json",
            "summarize"]

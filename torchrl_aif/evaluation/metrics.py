@@ -19,7 +19,7 @@ from torchrl.envs import EnvBase
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 from tqdm import tqdm
 
-__all__ = ["EpisodeRecord", "episode_record", "evaluate_policy", "summarize"]
+__all__ = ["EpisodeRecord", "episode_record", "evaluate_policy", "records_from_json", "summarize"]
 
 
 @dataclass
@@ -115,32 +115,55 @@ def summarize(records: list[EpisodeRecord]) -> dict:
 
 def evaluate_policy(env: EnvBase, policy, num_episodes: int, seed: int = 0,
                     max_steps: int | None = None, deterministic: bool = True,
-                    progress: str | None = None) -> tuple[dict, list[EpisodeRecord]]:
+                    progress: str | None = None, done: list[EpisodeRecord] | None = None,
+                    on_episode=None, torch_seed: int | None = None
+                    ) -> tuple[dict, list[EpisodeRecord]]:
     """Play ``num_episodes`` episodes with ``policy`` from a freshly seeded env.
 
     The env is seeded once with ``seed``, so two policies evaluated with the same ``seed`` meet
     the same sequence of effective goals and start positions. Returns ``(summary, records)``;
     ``seconds_per_step`` is the wall time per env step (the env's and the policy's, planning
     included). ``progress``: a label to show a progress bar (episodes, success so far) under.
+
+    Resuming: ``done`` are the records of the first episodes, already played (their resets are
+    replayed, so episode ``k`` meets the same goal and start either way); ``on_episode(index,
+    record)`` is called after each new episode (to save it); with ``torch_seed`` the torch
+    random stream is reseeded to ``torch_seed + index`` before each episode, so a resumed
+    evaluation also repeats the policy's own sampling (a planner's random starts).
     """
     if num_episodes < 1:
         raise ValueError("num_episodes must be >= 1")
+    records = list(done or [])
+    if len(records) > num_episodes:
+        raise ValueError(f"{len(records)} episodes already done, more than {num_episodes}")
     env.set_seed(seed)
+    for _ in records:  # the env's random draws happen at reset: replay them
+        env.reset()
     max_steps = max_steps if max_steps is not None else 10_000
-    records = []
     mode = ExplorationType.DETERMINISTIC if deterministic else ExplorationType.RANDOM
     with set_exploration_type(mode), torch.no_grad():
-        bar = tqdm(total=num_episodes, desc=progress, disable=progress is None, unit="ep")
-        for _ in range(num_episodes):
+        bar = tqdm(total=num_episodes, initial=len(records), desc=progress,
+                   disable=progress is None, unit="ep")
+        for index in range(len(records), num_episodes):
+            if torch_seed is not None:
+                torch.manual_seed(torch_seed + index)
             start = time.perf_counter()
             rollout = env.rollout(max_steps, policy, break_when_any_done=True)
             elapsed = time.perf_counter() - start
             records.append(episode_record(rollout, elapsed))
+            if on_episode is not None:
+                on_episode(index, records[-1])
             bar.update(1)
             bar.set_postfix(success=f"{sum(r.success for r in records) / len(records):.2f}",
                             wrong_first=sum(r.wrong_goal_first for r in records))
         bar.close()
     return summarize(records), records
+
+
+def records_from_json(rows: list[dict]) -> list[EpisodeRecord]:
+    """Inverse of :func:`records_to_json`."""
+    names = EpisodeRecord.__dataclass_fields__
+    return [EpisodeRecord(**{k: v for k, v in row.items() if k in names}) for row in rows]
 
 
 def json_safe(value):

@@ -107,6 +107,11 @@ class LatentPlannerBase(TensorDictModuleBase):
         if not isinstance(goal, torch.Tensor):
             raise ValueError(f"the goal must be a tensor of shape {self.obs_shape}, got "
                              f"{type(goal).__name__}")
+        if torch.is_floating_point(goal) and not torch.isfinite(goal).all():
+            fixed = self._buffers.get("goal") is not None or "goal" not in self._buffers
+            where = "the fixed goal=" if fixed else f"key {self.goal_key!r}"
+            raise ValueError(f"the goal observation ({where}) holds NaN or inf values; give a "
+                             "finite observation")
         allowed = ((*batch_shape, *self.obs_shape), self.obs_shape)
         if tuple(goal.shape) not in allowed:
             shapes = " or ".join(str(s) for s in dict.fromkeys(allowed))
@@ -144,7 +149,11 @@ class LatentPlannerBase(TensorDictModuleBase):
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         batch_shape = tuple(tensordict.batch_size)
         n_env = math.prod(batch_shape)
-        observation = tensordict.get(self.observation_key)
+        observation = tensordict.get(self.observation_key, None)
+        if observation is None:
+            raise KeyError(f"{type(self).__name__} reads the observation from key "
+                           f"{self.observation_key!r}, which the tensordict lacks (pass "
+                           f"observation_key= the env's observation key)")
         if tuple(observation.shape) != (*batch_shape, *self.obs_shape):
             raise ValueError(f"the observation must have shape {(*batch_shape, *self.obs_shape)}"
                              f", got {tuple(observation.shape)}")
@@ -391,7 +400,7 @@ class ActiveInferencePlanner(LatentPlannerBase):
                             ("early_stop_window", early_stop_window)):
             if int(value) != value or value < 1:
                 raise ValueError(f"{name} must be an integer >= 1, got {value}")
-        if lr <= 0 or not 0.0 <= decay < 1.0:
+        if not (math.isfinite(lr) and lr > 0) or not 0.0 <= decay < 1.0:
             raise ValueError(f"need lr > 0 and decay in [0, 1), got lr={lr}, decay={decay}")
         self.num_candidates, self.iterations = int(num_candidates), int(iterations)
         self.lr, self.decay, self.eps = float(lr), float(decay), float(eps)
