@@ -1,5 +1,6 @@
 """Specification of the maze layout and the gymnasium MazeEnv."""
 
+import dataclasses
 import math
 import pickle
 import warnings
@@ -103,7 +104,8 @@ def _layout(**changes):
             "goals 'a' and 'b' overlap",
         ),
         ({"goals": ()}, "goals must be a non-empty"),
-        ({"start_area": (1.0, 1.0, -4.0, -3.0)}, "start_area .* is empty"),
+        ({"start_area": (1.5, 1.0, -4.0, -3.0)}, "start_area .* is empty"),
+        ({"walls": MazeLayout.outer_walls((-5, 5, -5, 5))[:3]}, "not enclosed: .* north side"),
         ({"start_area": (-1.0, 1.0, 0.0, 0.6)}, "start_area overlaps wall 'pillar'"),
         ({"start_area": (-1.0, 1.0, -4.8, -3.0)}, "start_area .* leaves the arena"),
         ({"start_area": (-1.0, 1.0, 3.5, 4.5)}, "start_area overlaps goal 'north'"),
@@ -460,3 +462,47 @@ def test_calls_after_close_are_runtime_errors_naming_close():
         env.step(np.zeros(2))
     with pytest.raises(RuntimeError, match="after close"):
         env.reset(seed=0)
+
+
+def test_layout_json_round_trip_and_fingerprint(tmp_path):
+    layout = MazeLayout.paper()
+    path = tmp_path / "maze.json"
+    layout.to_json(path)
+    again = MazeLayout.from_json(path)
+    assert again == layout and again.fingerprint() == layout.fingerprint()
+    assert MazeLayout.from_json("paper") == layout
+    other = dataclasses.replace(layout, max_steps=30)
+    assert other.fingerprint() != layout.fingerprint()
+
+
+@pytest.mark.parametrize("text, message", [
+    ("{not json", "not valid JSON"),
+    ('{"arena": [-5, 5, -5, 5]}', "missing"),
+    ('{"arena": [-5, 5, -5, 5], "walls": [], "goals": [], "start_area": [0, 0], "x": 1}',
+     r"unknown \['x'\]"),
+])
+def test_bad_layout_files_are_errors_naming_the_file_and_problem(tmp_path, text, message):
+    path = tmp_path / "bad.json"
+    path.write_text(text)
+    with pytest.raises(ValueError, match=message):
+        MazeLayout.from_json(path)
+
+
+def test_a_wall_gap_is_refused_and_an_enclosed_custom_layout_keeps_the_robot_inside():
+    arena = (-8.0, 8.0, -8.0, 7.0)
+    east, south, west, north = MazeLayout.outer_walls(arena)
+    short_north = Box("north_wall", (-4.0, 7.5), (5.0, 0.5))  # leaves x in [1, 9] open
+    with pytest.raises(ValueError, match="not enclosed: .*north side between x=1"):
+        MazeLayout(arena, (east, south, west, short_north),
+                   (GoalArea("g", (5.0, -5.0), 1.0),), (-1, 1, -1, 1))
+    layout = MazeLayout(arena, (east, south, west, north), (GoalArea("g", (5.0, -5.0), 1.0),),
+                        start_area=(0.0, 5.0), max_steps=60)  # a start point
+    assert layout.start_area == (0.0, 0.0, 5.0, 5.0)
+    env = MazeEnv(layout)
+    obs, info = env.reset(seed=0)
+    assert np.allclose(info["position"], (0.0, 5.0))
+    for _ in range(60):  # push north-west as hard as possible
+        obs, *_ , info = env.step(np.array([-2.0, 2.0]))
+    env.close()
+    x, y = info["position"]
+    assert -8.0 <= x <= 8.0 and -8.0 <= y <= 7.0

@@ -176,7 +176,11 @@ class MazeLayout:
 
     def __post_init__(self):
         arena = _floats(self.arena, 4, "arena")
-        start = _floats(self.start_area, 4, "start_area")
+        if len(tuple(self.start_area)) == 2:  # a start point (x, y): a zero-size area
+            x, y = _floats(self.start_area, 2, "start_area")
+            start = (x, x, y, y)
+        else:
+            start = _floats(self.start_area, 4, "start_area")
         walls, goals = tuple(self.walls), tuple(self.goals)
         object.__setattr__(self, "arena", arena)
         object.__setattr__(self, "start_area", start)
@@ -221,8 +225,9 @@ class MazeLayout:
                 if _rectangles_overlap(goal.bounds, other.bounds):
                     raise ValueError(f"goals {goal.name!r} and {other.name!r} overlap")
 
-        if not (start[0] < start[1] and start[2] < start[3]):
-            raise ValueError(f"start_area {start} is empty: need xmin < xmax and ymin < ymax")
+        if not (start[0] <= start[1] and start[2] <= start[3]):
+            raise ValueError(f"start_area {start} is empty: need xmin <= xmax and ymin <= ymax "
+                             "(or give a start point (x, y))")
         if not _inside(_grow(start, r), arena):
             raise ValueError(
                 f"start_area {start} leaves the arena {arena} (with robot_radius {r} margin)"
@@ -235,6 +240,10 @@ class MazeLayout:
         for goal in goals:
             if _rectangles_overlap(start, goal.bounds):
                 raise ValueError(f"start_area overlaps goal {goal.name!r}")
+        gap = _enclosure_gap(arena, walls, r)
+        if gap is not None:
+            raise ValueError(f"the arena is not enclosed: no wall covers its {gap}, so the robot "
+                             "could leave it; add MazeLayout.outer_walls(arena) to walls")
 
     # -- construction ------------------------------------------------------------------------------
 
@@ -294,6 +303,76 @@ class MazeLayout:
             max_steps=40,
         )
 
+    # -- as data -----------------------------------------------------------------------------------
+
+    def to_dict(self) -> dict:
+        """Plain JSON-ready data; :meth:`from_dict` rebuilds the same layout."""
+        return {"arena": list(self.arena),
+                "walls": [{"name": w.name, "center": list(w.center),
+                           "half_extents": list(w.half_extents), "height": w.height,
+                           "rgba": list(w.rgba)} for w in self.walls],
+                "goals": [{"name": g.name, "center": list(g.center), "half_size": g.half_size}
+                          for g in self.goals],
+                "start_area": list(self.start_area), "robot_radius": self.robot_radius,
+                "max_steps": self.max_steps, "floor_rgba": list(self.floor_rgba)}
+
+    @classmethod
+    def from_dict(cls, data: dict) -> MazeLayout:
+        """The layout written by :meth:`to_dict`; unknown or missing keys raise ``ValueError``."""
+        if not isinstance(data, dict):
+            raise ValueError(f"a layout is a JSON object, got {type(data).__name__}")
+        required = {"arena", "walls", "goals", "start_area"}
+        allowed = required | {"robot_radius", "max_steps", "floor_rgba"}
+        if set(data) - allowed or required - set(data):
+            raise ValueError(f"layout keys: unknown {sorted(set(data) - allowed)}, missing "
+                             f"{sorted(required - set(data))} (allowed: {sorted(allowed)})")
+        try:
+            walls = tuple(Box(**w) for w in data["walls"])
+            goals = tuple(GoalArea(**g) for g in data["goals"])
+        except TypeError as err:
+            raise ValueError(f"a wall or goal has unknown or missing fields: {err}") from None
+        rest = {k: data[k] for k in ("robot_radius", "max_steps", "floor_rgba") if k in data}
+        return cls(arena=tuple(data["arena"]), walls=walls, goals=goals,
+                   start_area=tuple(data["start_area"]), **rest)
+
+    def to_json(self, path=None) -> str:
+        """The layout as JSON text, also written to ``path`` if given."""
+        import json
+
+        text = json.dumps(self.to_dict(), indent=2) + "\n"
+        if path is not None:
+            from pathlib import Path
+
+            Path(path).write_text(text)
+        return text
+
+    @classmethod
+    def from_json(cls, path) -> MazeLayout:
+        """Load a layout file written by :meth:`to_json` (``"paper"`` gives :meth:`paper`)."""
+        import json
+        from pathlib import Path
+
+        if str(path) == "paper":
+            return cls.paper()
+        path = Path(path)
+        if not path.exists():
+            raise FileNotFoundError(f"no layout file {path}")
+        try:
+            data = json.loads(path.read_text())
+        except json.JSONDecodeError as err:
+            raise ValueError(f"{path} is not valid JSON: {err}") from None
+        try:
+            return cls.from_dict(data)
+        except ValueError as err:
+            raise ValueError(f"{path}: {err}") from None
+
+    def fingerprint(self) -> str:
+        """sha256 of the canonical JSON: equal for equal layouts."""
+        import hashlib
+        import json
+
+        return hashlib.sha256(json.dumps(self.to_dict(), sort_keys=True).encode()).hexdigest()
+
     # -- queries -----------------------------------------------------------------------------------
 
     @property
@@ -341,6 +420,31 @@ class MazeLayout:
             if wall.distance(pos) < r:
                 raise ValueError(f"position {tuple(pos)} puts the robot inside wall {wall.name!r}")
         return pos
+
+
+def _enclosure_gap(arena: Bounds, walls, radius: float) -> str | None:
+    """The first stretch of the arena's boundary no wall covers, described, or ``None``.
+
+    Points just outside each side, from corner to corner, every quarter robot radius, must
+    each lie in some wall (a gap narrower than that cannot pass the robot)."""
+    xmin, xmax, ymin, ymax = arena
+    eps = 1e-6 + 1e-3 * radius
+    step = radius / 4
+
+    def covered(x, y):
+        return any(b[0] <= x <= b[1] and b[2] <= y <= b[3] for b in (w.bounds for w in walls))
+
+    sides = {"east": lambda t: (xmax + eps, t), "west": lambda t: (xmin - eps, t),
+             "north": lambda t: (t, ymax + eps), "south": lambda t: (t, ymin - eps)}
+    for side, point in sides.items():
+        lo, hi = (ymin, ymax) if side in ("east", "west") else (xmin, xmax)
+        n = max(2, int(math.ceil((hi - lo) / step)) + 1)
+        ts = np.linspace(lo, hi, n)
+        bad = [t for t in ts if not covered(*point(t))]
+        if bad:
+            axis = "y" if side in ("east", "west") else "x"
+            return f"{side} side between {axis}={min(bad):.2f} and {axis}={max(bad):.2f}"
+    return None
 
 
 def draw_layout(ax, layout: MazeLayout | None = None, *, effective_goal=None, labels: bool = True):
