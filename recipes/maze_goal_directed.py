@@ -42,6 +42,7 @@ from maze_sac_vrnn import Config as TrainConfig  # noqa: E402
 from maze_sac_vrnn import make_agent  # noqa: E402
 
 from torchrl_aif.envs import MazeLayout, make_maze_env  # noqa: E402
+from torchrl_aif.envs.torchrl_env import unwrap_maze  # noqa: E402
 from torchrl_aif.evaluation import (  # noqa: E402
     episode_record,
     evaluate_policy,
@@ -78,6 +79,7 @@ class PlannerConfig:
 class Config:
     run: str = "runs/maze_sac_vrnn/paper-seed0"  # the habitual run to load
     agent: str | None = None  # a released agent (agents/<name>.pt) to load instead of run
+    layout: str | None = None  # default: the run's own; if given, it must be the run's
     out_dir: str | None = None  # default: <run>/goal_directed, or runs/goal_directed/<agent>
     episodes: int = 50
     seed: int = 20_000
@@ -101,9 +103,16 @@ def make_planner(world_model, p: PlannerConfig):
                                   goal_weight=p.goal_weight, compile=p.compile)
 
 
+def run_layout(run_dir: Path, train_cfg) -> MazeLayout:
+    """The layout a run was trained in: its ``layout.json`` (runs before it: the paper's)."""
+    if (run_dir / "layout.json").exists():
+        return MazeLayout.from_json(run_dir / "layout.json")
+    return MazeLayout.load("paper", train_cfg.max_steps)
+
+
 def load_run(run_dir: Path):
     train_cfg = config_from_dict(TrainConfig, json.loads((run_dir / "config.json").read_text()))
-    env = make_eval_env(train_cfg)
+    env = make_eval_env(train_cfg, run_layout(run_dir, train_cfg))
     agent = make_agent(train_cfg, env.observation_spec["observation"].shape)
     state = CheckpointManager(run_dir).load()
     agent.load_state_dict(state["agent"])
@@ -117,9 +126,13 @@ def load_agent_file(path: Path):
 
     holder = {}
 
+    state_layout = torch.load(path, map_location="cpu", weights_only=False).get("layout")
+
     def build(config: dict):
         holder["cfg"] = config_from_dict(TrainConfig, config)
-        holder["env"] = make_eval_env(holder["cfg"])
+        layout = (MazeLayout.from_dict(state_layout) if state_layout else
+                  MazeLayout.load("paper", holder["cfg"].max_steps))
+        holder["env"] = make_eval_env(holder["cfg"], layout)
         return make_agent(holder["cfg"], holder["env"].observation_spec["observation"].shape)
 
     agent, _, card = load_released_agent(path, build)
@@ -161,8 +174,7 @@ def resume_progress(path: Path, settings: dict, overwrite: bool):
     return done, save
 
 
-def make_eval_env(train_cfg):
-    layout = dataclasses.replace(MazeLayout.paper(), max_steps=train_cfg.max_steps)
+def make_eval_env(train_cfg, layout: MazeLayout):
     env = make_maze_env(layout=layout, goal_observation=True)
     env.append_transform(make_state_primer(train_cfg.model.hidden_size, 2))
     return env
@@ -224,6 +236,19 @@ def main(argv):
                               " does not exist)")
         train_cfg, agent, env, frames = load_run(run_dir)
         default_out = run_dir / "goal_directed"
+    layout = unwrap_maze(env).layout
+    if cfg.layout is not None:
+        try:
+            asked = MazeLayout.load(cfg.layout)
+        except (OSError, ValueError) as err:
+            raise ConfigError(f"layout={cfg.layout}: {err}") from None
+        if asked.fingerprint() != layout.fingerprint():
+            raise ConfigError(f"layout={cfg.layout} is not the layout {run_dir} was trained in "
+                              f"(fingerprint {asked.fingerprint()[:12]} vs "
+                              f"{layout.fingerprint()[:12]}); leave layout= out to use the "
+                              "run's own")
+    print(f"layout: {len(layout.goals)} goals ({', '.join(layout.goal_names)}), max_steps "
+          f"{layout.max_steps}")
     try:
         planner = make_planner(agent.world_model, cfg.planner)
     except ValueError as err:
@@ -236,7 +261,8 @@ def main(argv):
     done, save = resume_progress(out_dir / "progress.jsonl", settings, cfg.overwrite)
     rows, results = {}, {"run": str(run_dir), "training_frames": frames,
                          "planner": dataclasses.asdict(cfg.planner), "episodes": cfg.episodes,
-                         "seed": cfg.seed}
+                         "seed": cfg.seed, "goals": list(layout.goal_names),
+                         "layout_fingerprint": layout.fingerprint()}
     if not cfg.skip_habitual:
         summary, records = evaluate_policy(env, agent.policy(), cfg.episodes, cfg.seed,
                                            progress="habitual", done=done["habitual"],
@@ -252,12 +278,11 @@ def main(argv):
     print("goal-directed:", json.dumps(json_safe(summary)))
     (out_dir / "goal_directed.json").write_text(json.dumps(json_safe({
         **results, "records": {k: records_to_json(v) for k, v in rows.items()}}), indent=2))
-    plot_trajectories(dataclasses.replace(MazeLayout.paper(), max_steps=train_cfg.max_steps),
-                      rows, out_dir / "fig3c_trajectories.png")
+    plot_trajectories(layout, rows, out_dir / "fig3c_trajectories.png")
     # One more goal-directed episode, kept whole, for the predictions figure.
     env.set_seed(cfg.seed)
     with set_exploration_type(ExplorationType.DETERMINISTIC), torch.no_grad():
-        rollout = env.rollout(train_cfg.max_steps, agent.policy(planner),
+        rollout = env.rollout(layout.max_steps, agent.policy(planner),
                               break_when_any_done=True)
     plot_predictions(rollout, out_dir / "fig3d_predictions.png")
     example = episode_record(rollout)

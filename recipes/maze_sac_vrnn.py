@@ -32,8 +32,8 @@ from torchrl.collectors import Collector
 from torchrl_aif.data import REPLAY_KEYS, make_sequence_replay_buffer, replay_capacity
 from torchrl_aif.envs import MazeLayout, make_maze_env
 from torchrl_aif.evaluation import evaluate_policy, json_safe, records_to_json
-from torchrl_aif.evaluation.steerability import maze_steerability
 from torchrl_aif.evaluation.plots import plot_learning_curve, plot_trajectories
+from torchrl_aif.evaluation.steerability import maze_steerability
 from torchrl_aif.modules import VariationalRNN, make_state_primer
 from torchrl_aif.trainers import HabitualAgent, JointUpdater
 from torchrl_aif.utils import CheckpointError, CheckpointManager, apply_overrides, config_from_dict
@@ -110,7 +110,8 @@ class Config:
     logger: Literal["wandb", "csv", "none"] = "wandb"
     wandb_project: str = "torchrl_aif"
     checkpoint_every: int = 20_000
-    max_steps: int = 40  # episode time limit (env)
+    layout: str = "paper"  # the maze: "paper" or a MazeLayout JSON file (MazeLayout.to_json)
+    max_steps: int | None = None  # episode time limit; default: the layout's (40 for paper)
     progress: bool = True
     model: ModelConfig = field(default_factory=ModelConfig)
     optim: OptimConfig = field(default_factory=OptimConfig)
@@ -135,7 +136,7 @@ PRESETS = {
 
 
 #: What a resumed run cannot change: the networks' shapes and the buffer's capacity.
-FIXED_ON_RESUME = ("model", "replay.max_episodes", "replay.on_disk", "max_steps")
+FIXED_ON_RESUME = ("model", "replay.max_episodes", "replay.on_disk", "max_steps", "layout")
 
 
 def parse_config(argv: list[str]) -> Config:
@@ -179,9 +180,12 @@ def validate_config(cfg: Config) -> Config:
         "eval.final_episodes": e.final_episodes, "replay.max_episodes": r.max_episodes,
         "replay.num_slices": r.num_slices, "replay.slice_len": r.slice_len, "model.z_dim":
         m.z_dim, "model.hidden_size": m.hidden_size, "model.embed_size": m.embed_size,
-        "model.mlp_size": m.mlp_size, "max_steps": cfg.max_steps, "num_threads": cfg.num_threads}
+        "model.mlp_size": m.mlp_size, "num_threads": cfg.num_threads}
     for key, v in positive_ints.items():
         require(v >= 1, key, v, "an integer >= 1")
+    require(cfg.max_steps is None or cfg.max_steps >= 1, "max_steps", cfg.max_steps,
+            "an integer >= 1, or none for the layout's")
+    load_layout(cfg)
     require(c.random_frames >= 0, "collector.random_frames", c.random_frames, "an integer >= 0")
     require(c.frames_per_batch % c.update_every == 0, "collector.frames_per_batch",
             c.frames_per_batch, f"a multiple of collector.update_every ({c.update_every})")
@@ -205,9 +209,16 @@ def validate_config(cfg: Config) -> Config:
 
 
 # --- builders ------------------------------------------------------------------------------
+def load_layout(cfg: Config) -> MazeLayout:
+    """The run's maze: ``layout=`` (paper or a file) with ``max_steps=`` if given."""
+    try:
+        return MazeLayout.load(cfg.layout, cfg.max_steps)
+    except (OSError, ValueError) as err:
+        raise ConfigError(f"layout={cfg.layout}: {err}") from None
+
+
 def make_env(cfg: Config, seed: int, with_primer: bool = True):
-    layout = dataclasses.replace(MazeLayout.paper(), max_steps=cfg.max_steps)
-    env = make_maze_env(layout=layout)
+    env = make_maze_env(layout=load_layout(cfg))
     if with_primer:
         env.append_transform(make_state_primer(cfg.model.hidden_size, 2))
     env.set_seed(seed)
@@ -281,7 +292,13 @@ def run(cfg: Config, run_dir: Path) -> dict:
     eval_env = make_env(cfg, cfg.eval.seed)
     agent = make_agent(cfg, eval_env.observation_spec["observation"].shape)
     policy = agent.policy()
-    capacity = replay_capacity(cfg.replay.max_episodes, cfg.max_steps)
+    layout = load_layout(cfg)
+    if not cfg.resume:
+        layout.to_json(run_dir / "layout.json")
+    print(f"layout {cfg.layout} ({len(layout.goals)} goals: {', '.join(layout.goal_names)}), "
+          f"max_steps {layout.max_steps} " + ("(max_steps=)" if cfg.max_steps is not None
+                                               else "(the layout's)"))
+    capacity = replay_capacity(cfg.replay.max_episodes, layout.max_steps)
     if cfg.resume and cfg.replay.on_disk:  # stale memory-mapped storage; the checkpoint has it
         shutil.rmtree(run_dir / "replay_storage", ignore_errors=True)
     replay_buffer = make_sequence_replay_buffer(
@@ -386,21 +403,24 @@ def train(cfg, run_dir, collector, updater, policy, eval_env, replay_buffer, che
                             f"{summary['z_steerable']:.0%} of starts")
         if counters["frames"] // cfg.checkpoint_every > (counters["frames"] - batch.numel()) \
                 // cfg.checkpoint_every or counters["frames"] >= c.total_frames:
-            save_checkpoint(checkpoints, updater, replay_buffer, counters, history)
+            save_checkpoint(checkpoints, updater, replay_buffer, counters, history,
+                            load_layout(cfg))
             write_history(run_dir, history)
         elif stop is not None and stop.requested is not None:  # SIGINT / SIGTERM
-            save_checkpoint(checkpoints, updater, replay_buffer, counters, history)
+            save_checkpoint(checkpoints, updater, replay_buffer, counters, history,
+                            load_layout(cfg))
             write_history(run_dir, history)
         if stop is not None and stop.requested is not None:
             break
     bar.close()
 
 
-def save_checkpoint(checkpoints, updater, replay_buffer, counters, history):
+def save_checkpoint(checkpoints, updater, replay_buffer, counters, history, layout):
     traj = replay_buffer.storage[: len(replay_buffer)].get(("collector", "traj_ids"))
     counters = {**counters, "traj_offset": int(traj.max()) + 1}
     state = {"agent": updater.agent.state_dict(), "updater": updater.state_dict(),
-             "counters": counters, "history": history, "rng": rng_state()}
+             "counters": counters, "history": history, "rng": rng_state(),
+             "layout": layout.to_dict(), "layout_fingerprint": layout.fingerprint()}
     checkpoints.save(f"frames_{counters['frames']:09d}", state, replay_buffer)
 
 
@@ -422,8 +442,10 @@ def finish(cfg, run_dir, agent, policy, eval_env, history, logger) -> dict:
     summary, records = evaluate_policy(eval_env, policy, cfg.eval.final_episodes,
                                        cfg.eval.seed + 1)
     steer = maze_steerability(agent.world_model, agent.actor, eval_env)
+    layout = load_layout(cfg)
     result = {"frames": max([h["frames"] for h in history] or [0]), "habitual": summary,
-              "z_steerability": steer}
+              "z_steerability": steer, "layout": cfg.layout, "goals": list(layout.goal_names),
+              "layout_fingerprint": layout.fingerprint()}
     (run_dir / "evaluation.json").write_text(json.dumps(
         json_safe({**result, "episodes": records_to_json(records)}), indent=2))
     evals = [(h["frames"], h["success_rate"]) for h in history if h["kind"] == "eval"]
@@ -435,8 +457,7 @@ def finish(cfg, run_dir, agent, policy, eval_env, history, logger) -> dict:
                             "train success", title=f"maze, seed {cfg.seed}")
     else:
         print("no training episode ended and no evaluation ran: no learning curve")
-    layout = dataclasses.replace(MazeLayout.paper(), max_steps=cfg.max_steps)
-    plot_trajectories(layout, {"habitual": records}, run_dir / "trajectories.png")
+    plot_trajectories(load_layout(cfg), {"habitual": records}, run_dir / "trajectories.png")
     print(json.dumps(result, indent=2))
     if logger is not None:
         log(logger, {f"final/{k}": v for k, v in summary.items()}, result["frames"])

@@ -68,13 +68,14 @@ class Config:
     horizon: int = 8
     prior_samples: int = 32
     log_every: int = 250
-    max_steps: int = 40
+    layout: str = "paper"  # "paper" or a MazeLayout JSON file
+    max_steps: int | None = None  # default: the layout's
     num_threads: int = 1
     load: str = ""  # a world_model.pt to start from (with updates=0: evaluate it only)
 
 
-def make_env(max_steps: int, hidden: int):
-    env = make_maze_env(layout=dataclasses.replace(MazeLayout.paper(), max_steps=max_steps))
+def make_env(layout: MazeLayout, hidden: int):
+    env = make_maze_env(layout=layout)
     env.append_transform(make_state_primer(hidden, 2))
     return env
 
@@ -82,7 +83,8 @@ def make_env(max_steps: int, hidden: int):
 def collect(cfg: Config, world_model, frames: int, seed: int):
     actor = TanhGaussianActorHead(cfg.hidden_size, 2, action_high=2.0)  # zero output: pure noise
     policy = make_acting_policy(world_model, actor)
-    collector = Collector(functools.partial(make_env, cfg.max_steps, cfg.hidden_size), policy,
+    layout = MazeLayout.load(cfg.layout, cfg.max_steps)
+    collector = Collector(functools.partial(make_env, layout, cfg.hidden_size), policy,
                           frames_per_batch=min(1000, frames), total_frames=frames,
                           auto_register_policy_transforms=False)
     collector.set_seed(seed)
@@ -191,7 +193,7 @@ def main(argv):
     run_dir = Path(cfg.run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
     torch.manual_seed(cfg.seed)
-    probe = make_env(cfg.max_steps, cfg.hidden_size)
+    probe = make_env(MazeLayout.load(cfg.layout, cfg.max_steps), cfg.hidden_size)
     obs_shape = probe.observation_spec["observation"].shape
     probe.close()
     world_model = VariationalRNN.for_pixels(obs_shape, z_dim=cfg.z_dim, hidden_size=cfg.hidden_size,
@@ -200,7 +202,8 @@ def main(argv):
         world_model.load_state_dict(torch.load(cfg.load, map_location="cpu")["world_model"])
     t0 = time.perf_counter()
     train = collect(cfg, world_model, cfg.train_frames, cfg.seed)
-    test = split_episodes(collect(cfg, world_model, cfg.test_episodes * cfg.max_steps,
+    episode_steps = MazeLayout.load(cfg.layout, cfg.max_steps).max_steps
+    test = split_episodes(collect(cfg, world_model, cfg.test_episodes * episode_steps,
                                   cfg.seed + 1))
     collect_s = time.perf_counter() - t0
     rb = make_sequence_replay_buffer(len(train), cfg.num_slices, cfg.slice_len)

@@ -11,7 +11,7 @@ Keys of the sweep itself (every other ``key=value`` goes to the recipe unchanged
 
     recipe          recipe name under recipes/ (maze_sac_vrnn) or a path        [maze_sac_vrnn]
     seeds           0-4, 0,2,5 or a mix                                         [0]
-    sweep_dir       where the runs go: <sweep_dir>/<grid point>/seed<k>         [runs/sweeps/<recipe>]
+    sweep_dir       where the runs go: <sweep_dir>/<grid point>/seed<k>  [runs/sweeps/<recipe>]
     jobs            runs at a time                                               [2]
     cpus_per_run    CPUs (torch threads) per run                                 [1]
     address         local (start a private Ray) | auto | ray://host:port         [local]
@@ -33,8 +33,14 @@ import sys
 from pathlib import Path
 
 from torchrl_aif.evaluation.aggregate import aggregate_runs, find_runs, write_summary
-from torchrl_aif.utils.sweep import RunSpec, SweepError, parse_seeds, plan_runs, run_sweep, \
-    split_values
+from torchrl_aif.utils.sweep import (
+    RunSpec,
+    SweepError,
+    parse_seeds,
+    plan_runs,
+    run_sweep,
+    split_values,
+)
 
 HERE = Path(__file__).resolve().parent
 SWEEP_KEYS = {"recipe", "seeds", "sweep_dir", "jobs", "cpus_per_run", "address", "goal_directed",

@@ -18,7 +18,7 @@ import sys
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "recipes"))
-from maze_goal_directed import load_run  # noqa: E402
+from maze_goal_directed import load_run, run_layout  # noqa: E402
 
 from torchrl_aif.trainers import release_agent  # noqa: E402
 
@@ -32,13 +32,15 @@ def main(argv=None):
     parser.add_argument("--max-mb", type=float, default=10.0)
     args = parser.parse_args(argv)
     config = json.loads((args.run / "config.json").read_text())
-    _, agent, env, frames = load_run(args.run)
+    train_cfg, agent, env, frames = load_run(args.run)
     env.close()
+    layout = run_layout(args.run, train_cfg)
     commit = args.commit or subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True,
                                            text=True, cwd=Path(__file__).parent).stdout.strip()
     card = {"seed": config["seed"], "frames": frames, "command": args.command,
-            "layout": "paper", "commit": commit, "source_run": str(args.run)}
-    path = release_agent(agent, config, args.out, card)
+            "layout": config.get("layout", "paper"), "layout_fingerprint": layout.fingerprint(),
+            "commit": commit, "source_run": str(args.run)}
+    path = release_agent(agent, config, args.out, card, layout.to_dict())
     size = path.stat().st_size / 1e6
     if size > args.max_mb:
         path.unlink()

@@ -6,8 +6,12 @@ import torch
 from tensordict import TensorDict
 
 from torchrl_aif.data import make_sequence_replay_buffer
-from torchrl_aif.utils.checkpoint import CheckpointError, CheckpointManager, load_replay, \
-    save_replay
+from torchrl_aif.utils.checkpoint import (
+    CheckpointError,
+    CheckpointManager,
+    load_replay,
+    save_replay,
+)
 
 CAPACITY = 50
 

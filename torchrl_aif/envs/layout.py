@@ -366,6 +366,15 @@ class MazeLayout:
         except ValueError as err:
             raise ValueError(f"{path}: {err}") from None
 
+    @classmethod
+    def load(cls, source: str = "paper", max_steps: int | None = None) -> MazeLayout:
+        """``"paper"`` or a layout file, with its time limit replaced by ``max_steps`` if given
+        (what the recipes' ``layout=`` and ``max_steps=`` keys mean)."""
+        import dataclasses
+
+        layout = cls.from_json(source)
+        return layout if max_steps is None else dataclasses.replace(layout, max_steps=max_steps)
+
     def fingerprint(self) -> str:
         """sha256 of the canonical JSON: equal for equal layouts."""
         import hashlib

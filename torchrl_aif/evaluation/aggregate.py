@@ -220,7 +220,8 @@ def write_summary(summary: dict, out_dir: str | Path, curves: Sequence[str] = (
         label = ", ".join(f"`{k}={v}`" for k, v in labels[name].items())
         lines += [f"## {name}{': ' + label if label else ''}", "",
                   f"finished seeds: {g['seeds']}", "",
-                  "| metric | n | mean ± s.e.m. | median [IQR] | min - max |", "|---|---|---|---|---|"]
+                  "| metric | n | mean ± s.e.m. | median [IQR] | min - max |",
+                  "|---|---|---|---|---|"]
         for m, s in g["metrics"].items():
             lines.append(f"| {m} | {s['n']} | {_fmt(s['mean'])} ± {_fmt(s['sem'])} | "
                          f"{_fmt(s['median'])} [{_fmt(s['q25'])}, {_fmt(s['q75'])}] | "

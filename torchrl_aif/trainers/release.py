@@ -19,9 +19,11 @@ __all__ = ["CARD_FIELDS", "load_released_agent", "release_agent"]
 CARD_FIELDS = ("name", "seed", "frames", "command", "layout", "commit", "config", "sha256")
 
 
-def release_agent(agent, config: dict, path: str | Path, card: dict) -> Path:
-    """Write ``agent.world_model`` and ``agent.actor`` with ``config`` to ``path`` and the card
-    (``card`` plus the file's sha256) to ``path.with_suffix(".json")``."""
+def release_agent(agent, config: dict, path: str | Path, card: dict,
+                  layout: dict | None = None) -> Path:
+    """Write ``agent.world_model`` and ``agent.actor`` with ``config`` (and the env layout's
+    data, if given) to ``path`` and the card (``card`` plus the file's sha256) to
+    ``path.with_suffix(".json")``."""
     path = Path(path)
     missing = [k for k in CARD_FIELDS if k not in ("name", "config", "sha256") and k not in card]
     if missing:
@@ -30,7 +32,7 @@ def release_agent(agent, config: dict, path: str | Path, card: dict) -> Path:
     state = {"world_model": {k: v.detach().cpu().clone() for k, v in
                              agent.world_model.state_dict().items()},
              "actor": {k: v.detach().cpu().clone() for k, v in agent.actor.state_dict().items()},
-             "config": config, "card": {**card, "name": path.stem}}
+             "config": config, "card": {**card, "name": path.stem}, "layout": layout}
     torch.save(state, path)
     digest = hashlib.sha256(path.read_bytes()).hexdigest()
     full = {**card, "name": path.stem, "config": config, "sha256": digest}

@@ -3,5 +3,5 @@
 from torchrl_aif.utils.checkpoint import CheckpointError, CheckpointManager
 from torchrl_aif.utils.config import ConfigError, apply_overrides, config_from_dict, config_to_dict
 
-__all__ = ["CheckpointError", "CheckpointManager", "ConfigError", "apply_overrides", "config_from_dict",
-           "config_to_dict"]
+__all__ = ["CheckpointError", "CheckpointManager", "ConfigError", "apply_overrides",
+           "config_from_dict", "config_to_dict"]

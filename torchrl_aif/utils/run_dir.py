@@ -51,7 +51,7 @@ def claim_run_dir(run_dir: str | Path, overwrite: bool = False) -> Path | None:
     aside.mkdir(parents=True)
     for name in present:
         os.replace(run_dir / name, aside / name)
-    for extra in ("learning_curve.png", "trajectories.png", "logs", "wandb"):
+    for extra in ("layout.json", "learning_curve.png", "trajectories.png", "logs", "wandb"):
         if (run_dir / extra).exists():
             os.replace(run_dir / extra, aside / extra)
     return aside
