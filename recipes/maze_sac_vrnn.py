@@ -248,6 +248,20 @@ def make_logger(cfg: Config, run_dir: Path):
                        project=cfg.wandb_project, config=config_to_dict(cfg))
 
 
+def truncate_csv_logs(log_dir: Path, frames: int) -> int:
+    """Remove the rows logged after ``frames`` from every CSV scalar file (a resumed run
+    replays them); returns how many were removed. wandb's offline files cannot be rewritten:
+    there the replayed steps appear twice."""
+    dropped = 0
+    for path in log_dir.rglob("*.csv") if log_dir.exists() else []:
+        lines = path.read_text().splitlines()
+        keep = [x for x in lines if x and float(x.split(",", 1)[0]) <= frames]
+        if len(keep) != len(lines):
+            dropped += len(lines) - len(keep)
+            path.write_text("".join(x + "\n" for x in keep))
+    return dropped
+
+
 def rng_state() -> dict:
     return {"torch": torch.get_rng_state(), "numpy": np.random.get_state(),
             "python": random.getstate()}
@@ -288,6 +302,12 @@ def run(cfg: Config, run_dir: Path) -> dict:
     np.random.seed(cfg.seed)
     random.seed(cfg.seed)
 
+    if cfg.resume:  # the frames after the checkpoint are played again: drop their log rows
+        state_frames = CheckpointManager(run_dir).peek_frames()
+        if state_frames is not None:
+            dropped = truncate_csv_logs(run_dir / "logs", state_frames)
+            if dropped:
+                print(f"dropped {dropped} csv log rows past frame {state_frames}")
     logger = make_logger(cfg, run_dir)
     eval_env = make_env(cfg, cfg.eval.seed)
     agent = make_agent(cfg, eval_env.observation_spec["observation"].shape)

@@ -117,26 +117,43 @@ def test_smoke_preset_runs_end_to_end_and_writes_its_outputs(tmp_path):
 
 def test_a_run_killed_with_sigkill_resumes_from_its_last_checkpoint(tmp_path):
     run_dir = tmp_path / "killed"
-    args = ["preset=smoke", "logger=none", f"run_dir={run_dir}", "progress=false",
+    args = ["preset=smoke", "logger=csv", f"run_dir={run_dir}", "progress=false",
             "collector.total_frames=900", "checkpoint_every=150", "eval.every_frames=450"]
     proc = subprocess.Popen([sys.executable, str(RECIPE), *args], env=ENV, cwd=ROOT,
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     pointer = run_dir / "checkpoints" / "latest"
     deadline = time.time() + 240
+    losses = run_dir / "logs" / "killed" / "scalars" / "loss" / "free_energy.csv"
+
+    def last_logged():
+        rows = losses.read_text().splitlines() if losses.exists() else []
+        return max((int(x.split(",")[0]) for x in rows if x), default=-1)
+
+    # kill once the loss log has rows past the last checkpoint (rows a resume must drop)
     while time.time() < deadline and proc.poll() is None:
-        if pointer.exists() and int(pointer.read_text().split("_")[1]) >= 300:
-            break
-        time.sleep(0.2)
+        if pointer.exists():
+            frames = int(pointer.read_text().split("_")[1])
+            if 300 <= frames and last_logged() > frames:
+                break
+        time.sleep(0.05)
     assert proc.poll() is None, "the run ended before it could be killed"
     proc.send_signal(signal.SIGKILL)
     proc.wait()
     before, _ = _state(run_dir)
     killed_at = before["counters"]["frames"]
     assert 300 <= killed_at < 900
+    assert last_logged() > killed_at
 
     out = _run(f"resume={run_dir}", "progress=false")
     assert out.returncode == 0, out.stderr[-3000:]
     assert "resumed from" in out.stdout and f"at {killed_at} frames" in out.stdout
+    # the csv logs agree with history.jsonl: the rows of the replayed frames were dropped, so
+    # every scalar's steps only go forward (the losses: one row per 30-frame batch)
+    for csv in (run_dir / "logs").rglob("*.csv"):
+        steps = [float(x.split(",")[0]) for x in csv.read_text().splitlines() if x]
+        assert steps == sorted(steps), csv
+    steps = [int(x.split(",")[0]) for x in losses.read_text().splitlines() if x]
+    assert steps == list(range(steps[0], 901, 30))
     after, path = _state(run_dir)
     assert after["counters"]["frames"] == 900
     assert after["counters"]["resumes"] == 1
