@@ -90,6 +90,9 @@ class BurnIn:
         self.sample = sample
         self.stored_state_rows = 0
         self.burned_rows = 0
+        #: the burn-in needs only the states: no prior, no KL (``True``: compute them anyway,
+        #: the earlier cost)
+        self.with_kl = False
 
     @torch.no_grad()
     def __call__(self, batch: TensorDictBase) -> TensorDictBase:
@@ -119,7 +122,8 @@ class BurnIn:
         intact = (ok_traj & ok_step).all(-1)
         is_init = lag[None, :] == offset[:, None]
         out = self.world_model.filter(prefix.get(self.observation_key).to(device), h, c,
-                                      is_init=is_init.to(device), sample=self.sample)
+                                      is_init=is_init.to(device), sample=self.sample,
+                                      with_kl=self.with_kl)
         has_prefix = (offset > 0).to(device)[:, None]
         h_new = torch.where(has_prefix, out.h[:, -1], torch.zeros_like(out.h[:, -1]))
         c_new = torch.where(has_prefix, out.c[:, -1], torch.zeros_like(out.c[:, -1]))

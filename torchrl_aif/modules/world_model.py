@@ -338,28 +338,54 @@ class VariationalRNN(nn.Module):
         return h_new, c_new, z, loc, scale
 
     # --- sequences ------------------------------------------------------------------------
-    def filter(self, observations, h=None, c=None, is_init=None, sample=True) -> FilterOutput:
+    #: Compute the prior of a filtered sequence in one batched call after the recurrence
+    #: (the same values as step by step, fewer and larger matmuls). ``False``: step by step.
+    batched_prior: bool = True
+
+    def filter(self, observations, h=None, c=None, is_init=None, sample=True,
+               with_kl: bool = True) -> FilterOutput:
         """Filter ``[B, T, *obs]`` observations with the posterior from state ``(h, c)``.
 
         ``is_init`` (``[B, T]`` bool, optional) zeroes the state before frames that start an
         episode. Returns a :class:`FilterOutput` whose tensors are ``[B, T, *]``: entry ``t``
         is the state after absorbing frame ``t`` and the KL of that frame's latent.
+        ``with_kl=False`` skips the prior and the KL (their fields are then ``None``): what
+        a burn-in that only needs the states costs.
         """
         check_observation(observations, self.obs_shape)
         B, T = observations.shape[:2]
         if h is None:
             h, c = self.initial_state((B,), observations.device)
         embeddings = self.encoder(observations)  # batched over time: one conv call
-        outs = []
-        for t in range(T):
+        if with_kl and not self.batched_prior:
+            outs = []
+            for t in range(T):
+                if is_init is not None:
+                    keep = (~is_init[:, t]).unsqueeze(-1).to(h.dtype)
+                    h, c = h * keep, c * keep
+                out = self.filter_step(h, c, embeddings[:, t], sample)
+                h, c = out.h, out.c
+                outs.append(out)
+            return FilterOutput(*(torch.stack([getattr(o, f) for o in outs], 1)
+                                  for f in FilterOutput.__dataclass_fields__))
+        prev, hs, cs, zs, locs, scales = [], [], [], [], [], []
+        for t in range(T):  # the recurrence: posterior and LSTM only
             if is_init is not None:
                 keep = (~is_init[:, t]).unsqueeze(-1).to(h.dtype)
                 h, c = h * keep, c * keep
-            out = self.filter_step(h, c, embeddings[:, t], sample)
-            h, c = out.h, out.c
-            outs.append(out)
-        return FilterOutput(*(torch.stack([getattr(o, f) for o in outs], 1)
-                              for f in FilterOutput.__dataclass_fields__))
+            prev.append(h)
+            loc, scale = self.posterior(h, embeddings[:, t])
+            z = loc + scale * torch.randn_like(loc) if sample else loc
+            h, c = self.rnn(z, h, c)
+            hs.append(h), cs.append(c), zs.append(z), locs.append(loc), scales.append(scale)
+        stack = lambda xs: torch.stack(xs, 1)  # noqa: E731
+        post_loc, post_scale = stack(locs), stack(scales)
+        prior_loc = prior_scale = kl = None
+        if with_kl:
+            prior_loc, prior_scale = self.prior(stack(prev))
+            kl = gaussian_kl(post_loc, post_scale, prior_loc, prior_scale)
+        return FilterOutput(stack(hs), stack(cs), stack(zs), post_loc, post_scale, prior_loc,
+                            prior_scale, kl)
 
     def imagine(self, h, c, horizon: int | None = None, z=None, sample=True):
         """Roll the model forward from ``(h, c)`` with the prior, or with given ``z [B, N, z]``.

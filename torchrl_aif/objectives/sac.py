@@ -124,8 +124,36 @@ class JointWorldModelSACLoss(nn.Module):
         self.consistency_weight = float(consistency_weight)
         self.z_key = z_key
 
+    #: Take the belief after ``x_{t+1}`` from the filtered slice itself (entry ``t + 1``) and
+    #: filter only each row's last valid next frame, instead of re-encoding and re-filtering
+    #: every next frame (the same distribution; ``False``: the earlier computation).
+    reuse_filter: bool = True
+
+    def _next_beliefs(self, bh, bc, next_obs, mask):
+        B, T = bh.shape[:2]
+        rows = torch.arange(B, device=bh.device)
+        last = (torch.full((B,), T - 1, device=bh.device) if mask is None else
+                (mask.reshape(B, T).sum(1) - 1).clamp_min(0))
+        nh = torch.cat([bh[:, 1:], bh[:, -1:]], 1)
+        nc = torch.cat([bc[:, 1:], bc[:, -1:]], 1)
+        wm = self.world_model
+        step = wm.filter_step(bh[rows, last], bc[rows, last], wm.encoder(next_obs[rows, last]),
+                              sample=self.sample)
+        nh[rows, last], nc[rows, last] = step.h, step.c
+        return nh, nc
+
+    @property
+    def sample(self) -> bool:
+        """Sample the latents (``True``, training) or use their means everywhere (``False``: a
+        deterministic loss, for comparing implementations)."""
+        return self.free_energy.sample
+
+    @sample.setter
+    def sample(self, value: bool):
+        self.free_energy.sample = bool(value)
+
     def rl_features(self, belief_h, belief_c):
-        h, _, _, _, _ = self.world_model.prior_step(belief_h, belief_c, sample=True)
+        h, _, _, _, _ = self.world_model.prior_step(belief_h, belief_c, sample=self.sample)
         return h
 
     def forward(self, tensordict: TensorDictBase) -> TensorDict:
@@ -145,15 +173,20 @@ class JointWorldModelSACLoss(nn.Module):
         next_obs = tensordict.get(("next", obs_key))
         consistency = None
         if self.consistency_weight > 0:
-            nxt = wm.filter_step(bh, bc, wm.encoder(next_obs))  # z^q_t, with gradient
+            nxt = wm.filter_step(bh, bc, wm.encoder(next_obs), sample=self.sample)  # z^q_t
             mu, _ = self.sac.actor(nxt.h)
             high = self.sac.actor.action_high
             err = ((high * torch.tanh(mu) - tensordict.get(action_key)) / high).pow(2).sum(-1)
             consistency = self.consistency_weight * masked_mean(err, mask)
         with torch.no_grad():
-            if self.consistency_weight <= 0:
-                nxt = wm.filter_step(bh, bc, wm.encoder(next_obs))
-            next_feature = self.rl_features(nxt.h.detach(), nxt.c.detach())
+            if self.consistency_weight > 0:
+                nh, nc = nxt.h.detach(), nxt.c.detach()
+            elif self.reuse_filter:
+                nh, nc = self._next_beliefs(bh.detach(), bc.detach(), next_obs, mask)
+            else:
+                nxt = wm.filter_step(bh, bc, wm.encoder(next_obs), sample=self.sample)
+                nh, nc = nxt.h, nxt.c
+            next_feature = self.rl_features(nh, nc)
         reward = tensordict.get(("next", reward_key)).squeeze(-1)
         terminated = tensordict.get(("next", term_key)).squeeze(-1)
         sac = self.sac(feature, tensordict.get(action_key), reward, next_feature, terminated,

@@ -1,0 +1,78 @@
+"""The faster joint update computes the same losses and gradients as the earlier one."""
+
+import pytest
+import torch
+from tensordict import TensorDict
+
+from torchrl_aif.data import BurnIn, make_sequence_replay_buffer
+from torchrl_aif.modules import VariationalRNN
+from torchrl_aif.trainers import HabitualAgent
+
+H = 32
+
+
+def _setup():
+    torch.manual_seed(0)
+    wm = VariationalRNN.for_pixels(z_dim=4, hidden_size=H, embed_size=32, mlp_size=32)
+    agent = HabitualAgent(wm, action_dim=2, action_high=2.0, hidden=(32, 32))
+    with torch.no_grad():
+        agent.actor.net[-1].weight.normal_(0, 0.1)
+    rb = make_sequence_replay_buffer(400, num_slices=4, slice_len=8)
+    g = torch.Generator().manual_seed(1)
+    for e, length in enumerate((30, 5, 40, 12, 25)):  # short episodes give padded rows
+        obs = torch.randint(0, 256, (length + 1, 16, 16, 16), dtype=torch.uint8, generator=g)
+        rb.extend(TensorDict({
+            "observation": obs[:-1], ("next", "observation"): obs[1:],
+            "action": torch.rand(length, 2, generator=g) * 4 - 2,
+            "h": torch.zeros(length, H), "c": torch.zeros(length, H),
+            "step_count": torch.arange(length)[:, None],
+            ("collector", "traj_ids"): torch.full((length,), e),
+            ("next", "reward"): torch.randn(length, 1, generator=g),
+            ("next", "terminated"): torch.zeros(length, 1, dtype=torch.bool),
+        }, [length]))
+    return agent, rb
+
+
+def _losses(agent, rb, batch, fast: bool):
+    agent.world_model.batched_prior = fast
+    agent.loss.reuse_filter = fast
+    agent.loss.sample = False
+    burn_in = BurnIn(agent.world_model, rb, sample=False)
+    burn_in.with_kl = not fast
+    agent.zero_grad(set_to_none=True)
+    torch.manual_seed(5)  # the SAC actor's action noise: the only random draw left
+    out = agent.loss(burn_in(batch.clone()))
+    total = sum(v for k, v in out.items() if k.startswith("loss_"))
+    total.backward()
+    grads = {n: p.grad.clone() for n, p in agent.named_parameters() if p.grad is not None}
+    return {k: float(v) for k, v in out.items()}, grads
+
+
+def test_fast_and_earlier_update_agree_to_1e5_on_a_fixed_batch():
+    agent, rb = _setup()
+    torch.manual_seed(3)
+    batch = rb.sample()
+    assert not batch.get(("collector", "mask")).all()  # some rows are padded
+    old, old_grads = _losses(agent, rb, batch, fast=False)
+    new, new_grads = _losses(agent, rb, batch, fast=True)
+    assert old.keys() == new.keys()
+    for k in old:
+        assert new[k] == pytest.approx(old[k], rel=1e-5, abs=1e-5), k
+    assert old_grads.keys() == new_grads.keys()
+    for n in old_grads:
+        torch.testing.assert_close(new_grads[n], old_grads[n], rtol=1e-4, atol=1e-5)
+
+
+def test_the_fast_filter_gives_the_step_by_step_states_and_kl():
+    agent, rb = _setup()
+    wm = agent.world_model
+    obs = rb.storage[:40].get("observation").reshape(4, 10, 16, 16, 16)
+    wm.batched_prior = False
+    a = wm.filter(obs, sample=False)
+    wm.batched_prior = True
+    b = wm.filter(obs, sample=False)
+    for f in ("h", "c", "kl", "prior_loc", "posterior_scale"):
+        torch.testing.assert_close(getattr(b, f), getattr(a, f), rtol=1e-5, atol=1e-6)
+    states = wm.filter(obs, sample=False, with_kl=False)
+    torch.testing.assert_close(states.h, a.h)
+    assert states.kl is None
