@@ -486,4 +486,4 @@ def finish(cfg, run_dir, agent, policy, eval_env, history, logger) -> dict:
 
 
 if __name__ == "__main__":
-    run_cli(main)
+    run_cli(main, Config, __doc__)

@@ -50,10 +50,10 @@ import dataclasses
 import functools
 import json
 import math
-import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Literal
 
 import matplotlib
 
@@ -95,6 +95,10 @@ class ModelConfig:
     decoder_min_scale: float = 0.01  # floor of the Gaussian likelihood's scale
     sac_hidden: tuple[int, ...] = (64, 64)
     kl_weight: float = 1.0  # free energy, Eq. (5)
+    # latent steering (README "Design decisions"); the defaults are the original method
+    rl_latent: Literal["prior", "acting"] = "prior"
+    consistency_weight: float = 0.0
+    score_last_frame: bool = False
 
 
 @dataclass(frozen=True)
@@ -173,6 +177,9 @@ PRESETS = {
     # gradient into the RNN, kept out of collapse by a lighter KL.
     "position_only": ["env.observe_visited=false", "optim.rl_weight=1.0", "model.kl_weight=0.3",
                       "optim.target_entropy=-3.0", "collector.total_frames=24000"],
+    # the maze's latent-steering method (README "Design decisions") on the default task
+    "steer": ["model.rl_latent=acting", "model.consistency_weight=10",
+              "model.score_last_frame=true"],
 }
 
 
@@ -206,7 +213,9 @@ def make_agent(cfg: Config, obs_dim: int) -> HabitualAgent:
     world_model.decoder.min_scale = m.decoder_min_scale
     agent = HabitualAgent(world_model, action_dim=2, action_high=cfg.env.max_step,
                           gamma=o.gamma, hidden=m.sac_hidden, ou_theta=cfg.collector.ou_theta,
-                          kl_weight=m.kl_weight, tau=o.tau, init_alpha=o.init_alpha)
+                          kl_weight=m.kl_weight, tau=o.tau, init_alpha=o.init_alpha,
+                          rl_latent=m.rl_latent, consistency_weight=m.consistency_weight,
+                          score_last_next=m.score_last_frame)
     agent.sac.target_entropy = (o.target_entropy if o.target_entropy is not None
                                 else -2.0 * (1.0 - math.log(cfg.env.max_step)))
     agent.loss.rl_weight = o.rl_weight
@@ -415,8 +424,6 @@ def plot_trajectories(env, rows: dict, path, max_per_panel: int = 12):
 
 
 if __name__ == "__main__":
-    try:
-        main(sys.argv[1:])
-    except ConfigError as err:
-        print(f"configuration error: {err}", file=sys.stderr)
-        sys.exit(2)
+    from torchrl_aif.utils.config import run_cli
+
+    run_cli(main, Config, __doc__)

@@ -44,3 +44,20 @@ def test_round_trip_through_a_dict():
     assert config_from_dict(Outer, config_to_dict(cfg)) == cfg
     with pytest.raises(ConfigError, match="unknown config keys"):
         config_from_dict(Outer, {"nope": 1})
+
+
+@pytest.mark.parametrize("recipe, key", [
+    ("maze_sac_vrnn.py", "model.consistency_weight"), ("maze_goal_directed.py", "planner.lr"),
+    ("maze_world_model.py", "train_frames"), ("point_mass_goal_directed.py", "env.max_step"),
+    ("sweep.py", "seeds"),
+])
+def test_every_recipe_answers_help_with_its_keys(recipe, key):
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[2]
+    out = subprocess.run([sys.executable, str(root / "recipes" / recipe), "--help"],
+                         capture_output=True, text=True, timeout=120, cwd=root)
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert key in out.stdout

@@ -146,10 +146,53 @@ def config_from_dict(cls, data: dict):
     return cls(**kwargs)
 
 
-def run_cli(main) -> None:
-    """Run ``main(sys.argv[1:])``; a :class:`ConfigError` prints its message and exits with 2."""
+def describe_config(cls, prefix: str = "") -> list[tuple[str, str, str, str]]:
+    """``(key, type, default, comment)`` of every field of a config dataclass tree; the comment
+    is the ``# ...`` after the field in its source."""
+    import inspect
+    import re
+
+    try:
+        source = inspect.getsource(cls)
+    except (OSError, TypeError):
+        source = ""
+    comments = {m.group(1): m.group(2).strip() for m in
+                re.finditer(r"^\s+(\w+)\s*:[^#\n]*#\s*(.*)$", source, re.M)}
+    rows = []
+    types_ = _field_types(cls)
+    for f in dataclasses.fields(cls):
+        ann = types_[f.name]
+        if dataclasses.is_dataclass(ann):
+            rows += describe_config(ann, f"{prefix}{f.name}.")
+            continue
+        default = (f.default if f.default is not dataclasses.MISSING else
+                   f.default_factory() if f.default_factory is not dataclasses.MISSING else "")
+        name = getattr(ann, "__name__", None) or str(ann).replace("typing.", "")
+        rows.append((prefix + f.name, name, repr(default), comments.get(f.name, "")))
+    return rows
+
+
+def format_help(cls, doc: str | None = None) -> str:
+    """The recipe's docstring, then one line per key: name, type, default, comment."""
+    rows = describe_config(cls)
+    width = max(len(r[0]) for r in rows)
+    lines = [doc.strip(), ""] if doc else []
+    lines.append("Keys (key=value, dotted for sections):")
+    for key, type_, default, comment in rows:
+        lines.append(f"  {key:<{width}}  {type_} = {default}" + (f"  # {comment}" if comment
+                                                                  else ""))
+    return "\n".join(lines)
+
+
+def run_cli(main, config_cls=None, doc: str | None = None) -> None:
+    """Run ``main(sys.argv[1:])``; a :class:`ConfigError` prints its message and exits with 2.
+    ``--help`` / ``-h`` prints ``doc`` and every key of ``config_cls`` with its type, default
+    and comment."""
     import sys
 
+    if config_cls is not None and any(a in ("-h", "--help") for a in sys.argv[1:]):
+        print(format_help(config_cls, doc))
+        sys.exit(0)
     try:
         main(sys.argv[1:])
     except ConfigError as err:
