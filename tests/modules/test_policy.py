@@ -77,3 +77,42 @@ def test_motor_noise_is_an_ou_process_with_unit_variance_and_lag_one_correlation
     assert abs(corr - 0.7) < 0.03
     restarted = ou_step(torch.full((5000, 1), 3.0), 0.3, torch.ones(5000, 1, dtype=torch.bool))
     assert abs(float(restarted.mean())) < 0.1  # a new episode starts from N(0, 1)
+
+
+def test_the_goal_directed_policy_runs_no_discarded_posterior_or_prior_step():
+    from tensordict import TensorDict
+    from torchrl.envs.utils import ExplorationType, set_exploration_type
+
+    from torchrl_aif.modules import TanhGaussianActorHead, VariationalRNN, make_acting_policy
+    from torchrl_aif.modules.policy import (
+        ActingPolicy,
+        CarryState,
+        MotorPolicy,
+        PosteriorFilter,
+        PriorLatent,
+        RecurrentFeature,
+    )
+    from torchrl_aif.planners import ActiveInferencePlanner
+
+    torch.manual_seed(0)
+    wm = VariationalRNN.for_vectors(3, z_dim=2, hidden_size=8)
+    actor = TanhGaussianActorHead(8, 2, action_high=1.0, hidden=(8,))
+    with torch.no_grad():
+        actor.net[-1].weight.normal_()
+    planner = ActiveInferencePlanner(wm, goal=torch.ones(3), iterations=3, num_candidates=2,
+                                     horizon=2)
+    policy = make_acting_policy(wm, actor, planner=planner)
+    assert policy.module[0] is planner
+    assert not any(isinstance(m, (PosteriorFilter, PriorLatent)) for m in policy.module)
+    earlier = ActingPolicy(PosteriorFilter(wm), PriorLatent(wm), planner, RecurrentFeature(wm),
+                           MotorPolicy(actor), CarryState(), hidden_size=8, action_dim=2)
+    td = TensorDict({"observation": torch.randn(3), "h": torch.randn(8), "c": torch.randn(8),
+                     "motor_noise": torch.zeros(2), "is_init": torch.zeros(1, dtype=torch.bool)},
+                    [])
+    outs = []
+    for p in (policy, earlier):
+        torch.manual_seed(1)
+        with set_exploration_type(ExplorationType.DETERMINISTIC):
+            outs.append(p(td.clone()))
+    for key in ("action", "z", ("next", "h")):
+        torch.testing.assert_close(outs[0][key], outs[1][key])

@@ -172,7 +172,8 @@ class ActingPolicy(TensorDictSequential):
 def make_acting_policy(world_model: VariationalRNN, actor: TanhGaussianActorHead,
                        planner: TensorDictModuleBase | None = None, theta: float = 0.3,
                        observation_key: str = "observation") -> ActingPolicy:
-    """The habitual policy (``planner=None``) or the goal-directed one (a planner in slot 3).
+    """The habitual policy (``planner=None``) or the goal-directed one: the planner, which
+    computes the refreshed belief and ``z_t`` itself, in place of steps 1-2.
 
     Examples:
         >>> from tensordict import TensorDict
@@ -184,9 +185,10 @@ def make_acting_policy(world_model: VariationalRNN, actor: TanhGaussianActorHead
         >>> policy(td)["action"].shape
         torch.Size([2])
     """
-    modules = [PosteriorFilter(world_model, observation_key), PriorLatent(world_model)]
-    if planner is not None:
-        modules.append(planner)
+    if planner is None:
+        modules = [PosteriorFilter(world_model, observation_key), PriorLatent(world_model)]
+    else:  # the planner writes both the belief and z: it replaces steps 1 and 2
+        modules = [planner]
     modules += [RecurrentFeature(world_model), MotorPolicy(actor, theta), CarryState()]
     return ActingPolicy(*modules, hidden_size=world_model.hidden_size,
                         action_dim=actor.action_dim)
