@@ -24,7 +24,8 @@ Keys of the sweep itself (every other ``key=value`` goes to the recipe unchanged
 A run with ``evaluation.json`` is skipped, one with a checkpoint resumed (``resume=``), a failed
 one reported while the others go on (exit code 1 at the end). With ``device=cuda`` each run asks
 Ray for one GPU. Writes ``<sweep_dir>/summary.json``, ``summary.md`` and the learning curves
-(mean ± s.e.m. over seeds) ``curve_success_rate.png`` and ``curve_z_steerable.png``.
+(mean ± s.e.m. over seeds) ``curve_success_rate.png``, ``curve_z_steerable.png`` and
+``curve_z_toward_least.png``.
 """
 
 from __future__ import annotations

@@ -119,6 +119,10 @@ def load_curve(run_dir: str | Path, metric: str = "success_rate") -> list[tuple[
     rows = [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
     if metric == "train_success":
         return [(r["frames"], float(r["success"])) for r in rows if r["kind"] == "train"]
+    if metric == "z_toward_least":  # share of latents turning the actor to its worst goal
+        rows = [{**r, metric: min(v for k, v in r.items() if k.startswith("z_toward_"))}
+                for r in rows if r["kind"] == "eval" and any(k.startswith("z_toward_")
+                                                             for k in r)]
     return [(r["frames"], r[metric]) for r in rows if r["kind"] == "eval"
             and r.get(metric) is not None and np.isfinite(r[metric])]
 
@@ -206,7 +210,7 @@ def plot_curves_by_group(summary: dict, path, metric: str = "success_rate",
 
 
 def write_summary(summary: dict, out_dir: str | Path, curves: Sequence[str] = (
-        "success_rate", "z_steerable")) -> list[Path]:
+        "success_rate", "z_steerable", "z_toward_least")) -> list[Path]:
     """``summary.json``, ``summary.md`` and one ``curve_<metric>.png`` per curve metric."""
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)

@@ -44,7 +44,8 @@ def z_steerability(world_model, actor, observations: torch.Tensor, directions: t
     ``prior_spread``; for each goal ``toward_<g>`` (share of box latents whose action points
     to ``g``), ``prior_toward_<g>`` (the same for prior samples: the habit's share) and
     ``reachable_<g>`` (share of states where at least one box latent points to ``g``);
-    ``steerable`` is the share of states at which every goal is reachable.
+    ``steerable`` is the share of states at which every goal is reachable, ``toward_least`` the
+    smallest ``toward_<g>`` (how well ``z`` reaches the goal it reaches worst).
 
     Examples:
         >>> from torchrl_aif.modules import TanhGaussianActorHead, VariationalRNN
@@ -93,6 +94,7 @@ def z_steerability(world_model, actor, observations: torch.Tensor, directions: t
                 out[f"reachable_{goal}"] = float(hits[..., g].any(1).float().mean())
         if not name:
             out["steerable"] = float(hits.any(1).all(-1).float().mean())
+            out["toward_least"] = min(out[f"toward_{g}"] for g in names)
     return out
 
 
