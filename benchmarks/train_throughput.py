@@ -10,7 +10,8 @@ rounds (medians reported), so load on the machine affects both alike:
 - ``current``: the prior evaluated step by step in the filter, the burn-in computing the
   prior and KL it does not use, every next frame re-encoded and re-filtered for ``s_{t+1}``;
 - ``new``: the prior batched over the slice after the recurrence, the burn-in without prior
-  and KL, ``s_{t+1}`` taken from the filtered slice (only each row's last next frame filtered).
+  and KL (the defaults); with ``--reuse-filter`` also ``s_{t+1}`` taken from the filtered slice
+  (only each row's last next frame filtered), an option that is off by default.
 
 Before timing, both compute the losses and gradients of one fixed batch with the latents'
 means (the SAC action noise seeded alike) and must agree to 1e-5.
@@ -42,9 +43,12 @@ def make_env():
     return env
 
 
+REUSE = False  # --reuse-filter: also take s_{t+1} from the filtered slice (off by default)
+
+
 def set_variant(updater: JointUpdater, fast: bool) -> None:
     updater.agent.world_model.batched_prior = fast
-    updater.agent.loss.reuse_filter = fast
+    updater.agent.loss.reuse_filter = fast and REUSE
     updater.burn_in.with_kl = not fast
 
 
@@ -56,6 +60,7 @@ def check_same_losses(updater: JointUpdater) -> float:
     updater.burn_in.sample = False
     for fast in (False, True):
         set_variant(updater, fast)
+        updater.agent.loss.reuse_filter = fast  # the equivalence is checked with it on
         agent.zero_grad(set_to_none=True)
         torch.manual_seed(5)
         out = agent.loss(updater.burn_in(batch.clone()))
@@ -100,7 +105,10 @@ def main(argv=None):
     parser.add_argument("--prefill", type=int, default=3000)
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--json", default=None)
+    parser.add_argument("--reuse-filter", action="store_true")
     args = parser.parse_args(argv)
+    global REUSE
+    REUSE = args.reuse_filter
     torch.set_num_threads(args.threads)
     torch.manual_seed(0)
     env = make_env()

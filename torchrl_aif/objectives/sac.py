@@ -126,8 +126,9 @@ class JointWorldModelSACLoss(nn.Module):
 
     #: Take the belief after ``x_{t+1}`` from the filtered slice itself (entry ``t + 1``) and
     #: filter only each row's last valid next frame, instead of re-encoding and re-filtering
-    #: every next frame (the same distribution; ``False``: the earlier computation).
-    reuse_filter: bool = True
+    #: every next frame. The same losses with the latents' means (test), but off by default:
+    #: with sampling it stopped the point-mass habit from learning (README, Performance).
+    reuse_filter: bool = False
 
     def _next_beliefs(self, bh, bc, next_obs, mask):
         B, T = bh.shape[:2]
