@@ -171,7 +171,7 @@ def plot_curves_by_group(summary: dict, path, metric: str = "success_rate",
     import matplotlib.pyplot as plt
 
     labels = _differing(summary["groups"])
-    fig, ax = plt.subplots(figsize=(5.5, 3.6))
+    fig, ax = plt.subplots(figsize=(5.5, 4.2))
     drawn = 0
     for i, (name, g) in enumerate(summary["groups"].items()):
         curves = [np.asarray(c, float) for c in (load_curve(r, metric) for r in g["runs"]) if c]
@@ -202,7 +202,7 @@ def plot_curves_by_group(summary: dict, path, metric: str = "success_rate",
     ax.set_xlabel("environment frames")
     ax.set_ylabel(ylabel or metric.replace("_", " "))
     ax.set_title("mean ± s.e.m. over seeds", fontsize=9)
-    ax.legend(fontsize=7)
+    ax.legend(fontsize=6, loc="upper center", bbox_to_anchor=(0.5, -0.16), frameon=False)
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)
