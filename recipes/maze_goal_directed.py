@@ -126,9 +126,7 @@ def load_agent_file(path: Path):
 
     holder = {}
 
-    state_layout = torch.load(path, map_location="cpu", weights_only=False).get("layout")
-
-    def build(config: dict):
+    def build(config: dict, state_layout: dict | None):
         holder["cfg"] = config_from_dict(TrainConfig, config)
         layout = (MazeLayout.from_dict(state_layout) if state_layout else
                   MazeLayout.load("paper", holder["cfg"].max_steps))

@@ -31,6 +31,7 @@ from torchrl.collectors import Collector
 
 from torchrl_aif.data import REPLAY_KEYS, make_sequence_replay_buffer, replay_capacity
 from torchrl_aif.envs import MazeLayout, make_maze_env
+from torchrl_aif.envs.torchrl_env import unwrap_maze
 from torchrl_aif.evaluation import evaluate_policy, json_safe, records_to_json
 from torchrl_aif.evaluation.plots import plot_learning_curve, plot_trajectories
 from torchrl_aif.evaluation.steerability import maze_steerability
@@ -217,8 +218,8 @@ def load_layout(cfg: Config) -> MazeLayout:
         raise ConfigError(f"layout={cfg.layout}: {err}") from None
 
 
-def make_env(cfg: Config, seed: int, with_primer: bool = True):
-    env = make_maze_env(layout=load_layout(cfg))
+def make_env(cfg: Config, seed: int, layout: MazeLayout, with_primer: bool = True):
+    env = make_maze_env(layout=layout)
     if with_primer:
         env.append_transform(make_state_primer(cfg.model.hidden_size, 2))
     env.set_seed(seed)
@@ -302,17 +303,11 @@ def run(cfg: Config, run_dir: Path) -> dict:
     np.random.seed(cfg.seed)
     random.seed(cfg.seed)
 
-    if cfg.resume:  # the frames after the checkpoint are played again: drop their log rows
-        state_frames = CheckpointManager(run_dir).peek_frames()
-        if state_frames is not None:
-            dropped = truncate_csv_logs(run_dir / "logs", state_frames)
-            if dropped:
-                print(f"dropped {dropped} csv log rows past frame {state_frames}")
     logger = make_logger(cfg, run_dir)
-    eval_env = make_env(cfg, cfg.eval.seed)
+    layout = load_layout(cfg)
+    eval_env = make_env(cfg, cfg.eval.seed, layout)
     agent = make_agent(cfg, eval_env.observation_spec["observation"].shape)
     policy = agent.policy()
-    layout = load_layout(cfg)
     if not cfg.resume:
         layout.to_json(run_dir / "layout.json")
     print(f"layout {cfg.layout} ({len(layout.goals)} goals: {', '.join(layout.goal_names)}), "
@@ -340,13 +335,19 @@ def run(cfg: Config, run_dir: Path) -> dict:
         counters["resumes"] += 1
         set_rng_state(state["rng"])
         print(f"resumed from {checkpoints.loaded} at {counters['frames']} frames")
+        # the frames after the checkpoint are played again: drop their csv rows (the csv logger
+        # opens its files at its first row, after this)
+        dropped = truncate_csv_logs(run_dir / "logs", counters["frames"])
+        if dropped:
+            print(f"dropped {dropped} csv log rows past frame {counters['frames']}")
     write_history(run_dir, history)
 
     c = cfg.collector
     remaining = c.total_frames - counters["frames"]
     if remaining > 0:
         collector = Collector(
-            functools.partial(make_env, cfg, cfg.seed + 1000 * counters["resumes"]), policy,
+            functools.partial(make_env, cfg, cfg.seed + 1000 * counters["resumes"], layout),
+            policy,
             frames_per_batch=c.frames_per_batch, total_frames=remaining,
             policy_device=cfg.device, storing_device="cpu", env_device="cpu",
             auto_register_policy_transforms=False)
@@ -372,6 +373,7 @@ def close_logger(logger) -> None:
 def train(cfg, run_dir, collector, updater, policy, eval_env, replay_buffer, checkpoints,
           counters, history, logger, stop=None):
     c = cfg.collector
+    layout = unwrap_maze(eval_env).layout
     bar = tqdm.tqdm(total=c.total_frames, initial=counters["frames"], unit="frame",
                     disable=not cfg.progress, dynamic_ncols=True)
     running_collisions, recent_success = 0, []
@@ -423,12 +425,10 @@ def train(cfg, run_dir, collector, updater, policy, eval_env, replay_buffer, che
                             f"{summary['z_steerable']:.0%} of starts")
         if counters["frames"] // cfg.checkpoint_every > (counters["frames"] - batch.numel()) \
                 // cfg.checkpoint_every or counters["frames"] >= c.total_frames:
-            save_checkpoint(checkpoints, updater, replay_buffer, counters, history,
-                            load_layout(cfg))
+            save_checkpoint(checkpoints, updater, replay_buffer, counters, history, layout)
             write_history(run_dir, history)
         elif stop is not None and stop.requested is not None:  # SIGINT / SIGTERM
-            save_checkpoint(checkpoints, updater, replay_buffer, counters, history,
-                            load_layout(cfg))
+            save_checkpoint(checkpoints, updater, replay_buffer, counters, history, layout)
             write_history(run_dir, history)
         if stop is not None and stop.requested is not None:
             break
@@ -462,7 +462,7 @@ def finish(cfg, run_dir, agent, policy, eval_env, history, logger) -> dict:
     summary, records = evaluate_policy(eval_env, policy, cfg.eval.final_episodes,
                                        cfg.eval.seed + 1)
     steer = maze_steerability(agent.world_model, agent.actor, eval_env)
-    layout = load_layout(cfg)
+    layout = unwrap_maze(eval_env).layout
     result = {"frames": max([h["frames"] for h in history] or [0]), "habitual": summary,
               "z_steerability": steer, "layout": cfg.layout, "goals": list(layout.goal_names),
               "layout_fingerprint": layout.fingerprint()}
@@ -477,7 +477,7 @@ def finish(cfg, run_dir, agent, policy, eval_env, history, logger) -> dict:
                             "train success", title=f"maze, seed {cfg.seed}")
     else:
         print("no training episode ended and no evaluation ran: no learning curve")
-    plot_trajectories(load_layout(cfg), {"habitual": records}, run_dir / "trajectories.png")
+    plot_trajectories(layout, {"habitual": records}, run_dir / "trajectories.png")
     print(json.dumps(result, indent=2))
     if logger is not None:
         log(logger, {f"final/{k}": v for k, v in summary.items()}, result["frames"])

@@ -43,18 +43,18 @@ def test_release_round_trip_gives_the_same_actions_and_rejects_a_changed_file(tm
     assert {k: card[k] for k in CARD} == CARD
     seen = {}
 
-    def build(config):
-        seen["config"] = config
+    def build(config, layout):
+        seen["config"], seen["layout"] = config, layout
         return make_agent(cfg, (16, 16, 16))
 
     loaded, config, _ = load_released_agent(path, build)
-    assert seen["config"] == config == config_to_dict(cfg)
+    assert seen["config"] == config == config_to_dict(cfg) and seen["layout"] is None
     h = torch.randn(5, 16)
     assert torch.equal(loaded.actor.sample(h, deterministic=True)[0],
                        agent.actor.sample(h, deterministic=True)[0])
     path.write_bytes(path.read_bytes() + b"x")
     with pytest.raises(ValueError, match="does not match its card"):
-        load_released_agent(path, lambda c: agent)
+        load_released_agent(path, lambda c, layout: agent)
 
 
 def test_the_results_agents_are_committed():

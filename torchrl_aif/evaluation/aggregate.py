@@ -170,6 +170,8 @@ def plot_curves_by_group(summary: dict, path, metric: str = "success_rate",
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    from torchrl_aif.evaluation.plots import bin_curves
+
     labels = _differing(summary["groups"])
     fig, ax = plt.subplots(figsize=(5.5, 4.2))
     drawn = 0
@@ -177,16 +179,7 @@ def plot_curves_by_group(summary: dict, path, metric: str = "success_rate",
         curves = [np.asarray(c, float) for c in (load_curve(r, metric) for r in g["runs"]) if c]
         if not curves:
             continue
-        hi = max(c[:, 0].max() for c in curves)
-        edges = np.linspace(0, hi, bins + 1)
-        table = np.full((len(curves), bins), np.nan)
-        for j, c in enumerate(curves):
-            which = np.clip(np.digitize(c[:, 0], edges) - 1, 0, bins - 1)
-            for b in range(bins):
-                sel = c[which == b, 1]
-                if len(sel):
-                    table[j, b] = sel.mean()
-        centers = 0.5 * (edges[1:] + edges[:-1])
+        centers, table = bin_curves(curves, bins)
         stats = [mean_sem(table[:, b]) for b in range(bins)]
         mean = np.array([s[0] for s in stats])
         sem = np.nan_to_num(np.array([s[1] for s in stats]))

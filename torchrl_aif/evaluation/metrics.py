@@ -1,4 +1,4 @@
-"""Evaluation of habitual and goal-directed behaviour (DESIGN.md "Evaluation").
+"""Evaluation of habitual and goal-directed behaviour (``docs/design.md``, "Evaluation").
 
 Per episode: success (the effective goal reached before the time limit), steps to success,
 collisions, and whether another goal area was entered before the effective one

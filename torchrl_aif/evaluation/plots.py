@@ -13,7 +13,23 @@ import numpy as np  # noqa: E402
 
 from torchrl_aif.envs.layout import MazeLayout, draw_layout  # noqa: E402
 
-__all__ = ["plot_learning_curve", "plot_trajectories"]
+__all__ = ["bin_curves", "plot_learning_curve", "plot_trajectories"]
+
+
+def bin_curves(runs: Sequence[np.ndarray], bins: int = 20) -> tuple[np.ndarray, np.ndarray]:
+    """Average each run's ``[n, 2]`` (frames, value) points within ``bins`` common frame bins
+    from 0 to the largest frame; returns ``(bin centres [bins], table [runs, bins])`` with NaN
+    where a run has no point in a bin."""
+    hi = max(r[:, 0].max() for r in runs)
+    edges = np.linspace(0, hi, bins + 1)
+    table = np.full((len(runs), bins), np.nan)
+    for i, r in enumerate(runs):
+        which = np.clip(np.digitize(r[:, 0], edges) - 1, 0, bins - 1)
+        for b in range(bins):
+            sel = r[which == b, 1]
+            if len(sel):
+                table[i, b] = sel.mean()
+    return 0.5 * (edges[1:] + edges[:-1]), table
 
 
 def plot_learning_curve(runs: Sequence[Sequence[tuple[float, float]]], path, *,
@@ -28,16 +44,7 @@ def plot_learning_curve(runs: Sequence[Sequence[tuple[float, float]]], path, *,
     runs = [np.asarray(r, dtype=float) for r in runs if len(r)]
     if not runs:
         raise ValueError("no data to plot")
-    hi = max(r[:, 0].max() for r in runs)
-    edges = np.linspace(0, hi, bins + 1)
-    centers = 0.5 * (edges[1:] + edges[:-1])
-    table = np.full((len(runs), bins), np.nan)
-    for i, r in enumerate(runs):
-        which = np.clip(np.digitize(r[:, 0], edges) - 1, 0, bins - 1)
-        for b in range(bins):
-            sel = r[which == b, 1]
-            if len(sel):
-                table[i, b] = sel.mean()
+    centers, table = bin_curves(runs, bins)
     count = (~np.isnan(table)).sum(0)
     mean = np.nanmean(np.where(count > 0, table, 0), 0)
     std = np.nanstd(np.where(count > 0, table, 0), 0, ddof=0)

@@ -41,9 +41,10 @@ def release_agent(agent, config: dict, path: str | Path, card: dict,
 
 
 def load_released_agent(path: str | Path, build):
-    """Load a released agent; ``build(config: dict)`` returns an agent with ``world_model`` and
-    ``actor`` of the right shapes (the recipe's ``make_agent``). Returns ``(agent, config,
-    card)``; the agent is in eval mode. Checks the file against its card's sha256."""
+    """Load a released agent; ``build(config: dict, layout: dict | None)`` returns an agent with
+    ``world_model`` and ``actor`` of the right shapes (the recipe's ``make_agent``; ``layout`` is
+    the env layout's data stored with the agent, if any). Returns ``(agent, config, card)``; the
+    agent is in eval mode. Checks the file against its card's sha256."""
     path = Path(path)
     if not path.exists():
         raise FileNotFoundError(f"no released agent at {path}")
@@ -58,7 +59,7 @@ def load_released_agent(path: str | Path, build):
     for key in ("world_model", "actor", "config"):
         if key not in state:
             raise ValueError(f"{path} is not a released agent (no {key!r})")
-    agent = build(state["config"])
+    agent = build(state["config"], state.get("layout"))
     agent.world_model.load_state_dict(state["world_model"])
     agent.actor.load_state_dict(state["actor"])
     agent.eval()

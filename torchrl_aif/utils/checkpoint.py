@@ -152,18 +152,6 @@ class CheckpointManager:
                 return path
         return None
 
-    def peek_frames(self) -> int | None:
-        """The frame count of the checkpoint :meth:`load` would use (from its manifest), or
-        ``None``; cheap, loads no tensors."""
-        for path in self.candidates():
-            if not self.verify(path):
-                manifest = path / MANIFEST
-                if manifest.exists():
-                    return json.loads(manifest.read_text()).get("frames")
-                state = torch.load(path / "state.pt", map_location="cpu", weights_only=False)
-                return state.get("counters", {}).get("frames")
-        return None
-
     def verify(self, path: Path) -> list[str]:
         """What is damaged in checkpoint ``path`` (empty: it verifies)."""
         manifest_path = path / MANIFEST
