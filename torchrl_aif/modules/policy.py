@@ -1,4 +1,4 @@
-"""The acting policy: DESIGN.md's five steps as a chain of ``TensorDictModule``s.
+"""The acting policy: the five steps of ``docs/design.md`` as a chain of ``TensorDictModule``s.
 
 One policy call at step ``t`` with ``x_t`` just observed and the carried state ``h_{t-2}``:
 
@@ -121,9 +121,9 @@ class MotorPolicy(TensorDictModule):
     """Step 4b: ``a_t = high * tanh(mu + sigma * eps_t)`` with ``eps`` an Ornstein-Uhlenbeck
     process (theta 0.3, unit stationary variance, restarted per episode; appendix A.2.2).
 
-    The noise is the policy's own sampling noise made temporally correlated (DESIGN.md), carried
-    between steps under ``noise_key``. In deterministic exploration mode ``a_t = high *
-    tanh(mu)``.
+    The noise is the policy's own sampling noise made temporally correlated
+    (``docs/design.md``), carried between steps under ``noise_key``. In deterministic
+    exploration mode ``a_t = high * tanh(mu)``.
     """
 
     def __init__(self, actor, theta=0.3, feature_key="feature", action_key="action",

@@ -1,6 +1,6 @@
 """The variational RNN world model of Han, Doya & Tani (Sect. 2.2).
 
-Time convention (``DESIGN.md``): the recurrence is ``h_t = LSTM(z_t, h_{t-1})`` with no action
+Time convention (``docs/design.md``): the recurrence is ``h_t = LSTM(z_t, h_{t-1})`` with no action
 and no direct observation input; the decoder ``dec(h_t)`` predicts the *next* observation
 ``x_{t+1}``; the prior is ``p(z_t | h_{t-1})`` and the posterior is the postdiction
 ``q(z_t | h_{t-1}, x_{t+1})``, inferred from the observation that ``h_t`` must predict.
@@ -100,7 +100,7 @@ class LatentPrior(nn.Module):
 
 
 class LatentPosterior(nn.Module):
-    """Postdiction ``q(z_t | h_{t-1}, x_{t+1})`` (Sect. 2.2, Eq. 2, DESIGN.md's indices).
+    """Postdiction ``q(z_t | h_{t-1}, x_{t+1})`` (Sect. 2.2, Eq. 2, ``docs/design.md``'s indices).
 
     Takes the previous RNN state and the *embedding* of the observation the new state must
     predict; returns ``(loc, scale)``.

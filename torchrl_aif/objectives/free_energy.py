@@ -24,7 +24,7 @@ class FreeEnergyLoss(LossModule):
     Filters the slice's observations with the posterior from the state stored under
     ``state_keys`` at its first frame (recomputed by :class:`~torchrl_aif.data.BurnIn` for
     slices that start mid-episode), so entry ``t`` scores ``KL(q(z_{t-1}) || p(z_{t-1}))`` and
-    ``-log p(x_t | h_{t-1})`` (DESIGN.md's indices). The log-likelihood is the decoder's
+    ``-log p(x_t | h_{t-1})`` (``docs/design.md``'s indices). The log-likelihood is the decoder's
     (Bernoulli for pixels, Gaussian for vectors) summed over observation elements; both parts
     are averaged over valid (``mask_key``) batch and time entries.
 

@@ -37,7 +37,7 @@ class LatentPlannerBase(TensorDictModuleBase):
     """Tensordict plumbing shared by the latent planners; subclasses implement
     :meth:`_candidates`.
 
-    One call at env step ``t`` (DESIGN.md, "Time convention") reads the carried state
+    One call at env step ``t`` (``docs/design.md``, "The acting policy") reads the carried state
     ``h_{t-2}`` (zeroed where ``is_init``), the observation ``x_t`` and the goal observation,
     and writes ``z_t`` and the belief ``h_{t-1}`` of the chosen plan. Works on a tensordict of
     any batch shape (``[]`` for one env, ``[E]`` for a batch of envs, each with its own goal).

@@ -2,7 +2,7 @@
 
 At env step ``t`` a plan is a sequence of latents ``z_{t-1}, z_t, ..., z_{t+N-1}`` (the
 postdicted previous latent, then ``N`` future ones), their posterior scales and the weights
-``c_0..c_{N-1}`` (DESIGN.md, "Goal-directed step"). From the carried state ``h_{t-2}``:
+``c_0..c_{N-1}`` (``docs/design.md``, "The goal-directed step"). From the carried state ``h_{t-2}``:
 
     h_{t-1} = LSTM(z_{t-1}, h_{t-2}),   h_{t+tau} = LSTM(z_{t+tau}, h_{t+tau-1}),
 
