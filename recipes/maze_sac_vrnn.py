@@ -278,11 +278,11 @@ def set_rng_state(state: dict) -> None:
 def main(argv: list[str]) -> dict:
     cfg = validate_config(parse_config(argv))  # nothing is written before this passes
     run_dir = Path(cfg.run_dir or f"runs/maze_sac_vrnn/{cfg.preset}-seed{cfg.seed}")
-    if cfg.resume and CheckpointManager(run_dir).latest() is None:
-        raise ConfigError(f"resume={run_dir}: no checkpoint there to resume from; start a new "
-                          f"run with run_dir={run_dir} overwrite=true")
-    lock = RunLock(run_dir).acquire()
+    lock = RunLock(run_dir).acquire()  # first: a run in progress is "in use", not "empty"
     try:
+        if cfg.resume and CheckpointManager(run_dir).latest() is None:
+            raise ConfigError(f"resume={run_dir}: no checkpoint there to resume from; start a "
+                              f"new run with run_dir={run_dir} overwrite=true")
         return run(cfg, run_dir)
     finally:
         lock.release()
