@@ -33,14 +33,12 @@ from torchrl.collectors import Collector
 
 from torchrl_aif.data import REPLAY_KEYS, make_sequence_replay_buffer
 from torchrl_aif.envs import make_maze_env
-from torchrl_aif.modules import VariationalRNN, make_state_primer
+from torchrl_aif.modules import VariationalRNN
 from torchrl_aif.trainers import HabitualAgent, JointUpdater
 
 
 def make_env():
-    env = make_maze_env()
-    env.append_transform(make_state_primer(256, 2))
-    return env
+    return make_maze_env()  # the collectors append the policy's primer
 
 
 REUSE = False  # --reuse-filter: also take s_{t+1} from the filtered slice (off by default)
@@ -81,7 +79,7 @@ def check_same_losses(updater: JointUpdater) -> float:
 def time_loop(updater, frames: int, seed: int) -> dict:
     policy = updater.agent.policy()
     collector = Collector(make_env, policy, frames_per_batch=30, total_frames=frames,
-                          auto_register_policy_transforms=False)
+                          auto_register_policy_transforms=True)
     collector.set_seed(seed)
     update_s, updates = 0.0, 0
     start = time.perf_counter()
@@ -118,7 +116,7 @@ def main(argv=None):
     rb = make_sequence_replay_buffer(100_000, 8, 16)
     updater = JointUpdater(agent, rb)
     collector = Collector(make_env, agent.policy(), frames_per_batch=1000,
-                          total_frames=args.prefill, auto_register_policy_transforms=False)
+                          total_frames=args.prefill, auto_register_policy_transforms=True)
     for batch in collector:
         rb.extend(batch.reshape(-1).select(*REPLAY_KEYS))
     collector.shutdown()

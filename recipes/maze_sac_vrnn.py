@@ -35,7 +35,7 @@ from torchrl_aif.envs.torchrl_env import unwrap_maze
 from torchrl_aif.evaluation import evaluate_policy, json_safe, records_to_json
 from torchrl_aif.evaluation.plots import plot_learning_curve, plot_trajectories
 from torchrl_aif.evaluation.steerability import maze_steerability
-from torchrl_aif.modules import VariationalRNN, make_state_primer
+from torchrl_aif.modules import VariationalRNN
 from torchrl_aif.trainers import HabitualAgent, JointUpdater
 from torchrl_aif.utils import CheckpointError, CheckpointManager, apply_overrides, config_from_dict
 from torchrl_aif.utils.config import (
@@ -218,10 +218,10 @@ def load_layout(cfg: Config) -> MazeLayout:
         raise ConfigError(f"layout={cfg.layout}: {err}") from None
 
 
-def make_env(cfg: Config, seed: int, layout: MazeLayout, with_primer: bool = True):
+def make_env(cfg: Config, seed: int, layout: MazeLayout):
+    """The maze with ``InitTracker`` and ``StepCounter``; the policy's primer is appended by
+    the collector (``auto_register_policy_transforms``) or, for evaluation, by the caller."""
     env = make_maze_env(layout=layout)
-    if with_primer:
-        env.append_transform(make_state_primer(cfg.model.hidden_size, 2))
     env.set_seed(seed)
     return env
 
@@ -308,6 +308,7 @@ def run(cfg: Config, run_dir: Path) -> dict:
     eval_env = make_env(cfg, cfg.eval.seed, layout)
     agent = make_agent(cfg, eval_env.observation_spec["observation"].shape)
     policy = agent.policy()
+    eval_env.append_transform(policy.make_tensordict_primer())
     if not cfg.resume:
         layout.to_json(run_dir / "layout.json")
     print(f"layout {cfg.layout} ({len(layout.goals)} goals: {', '.join(layout.goal_names)}), "
@@ -350,7 +351,7 @@ def run(cfg: Config, run_dir: Path) -> dict:
             policy,
             frames_per_batch=c.frames_per_batch, total_frames=remaining,
             policy_device=cfg.device, storing_device="cpu", env_device="cpu",
-            auto_register_policy_transforms=False)
+            auto_register_policy_transforms=True)  # appends the policy's primer
         with StopSignals() as stop:
             train(cfg, run_dir, collector, updater, policy, eval_env, replay_buffer, checkpoints,
                   counters, history, logger, stop)

@@ -44,7 +44,6 @@ from torchrl_aif.modules import (  # noqa: E402
     TanhGaussianActorHead,
     VariationalRNN,
     make_acting_policy,
-    make_state_primer,
 )
 from torchrl_aif.modules.world_model import observation_to_float  # noqa: E402
 from torchrl_aif.objectives import FreeEnergyLoss  # noqa: E402
@@ -74,19 +73,17 @@ class Config:
     load: str = ""  # a world_model.pt to start from (with updates=0: evaluate it only)
 
 
-def make_env(layout: MazeLayout, hidden: int):
-    env = make_maze_env(layout=layout)
-    env.append_transform(make_state_primer(hidden, 2))
-    return env
+def make_env(layout: MazeLayout):
+    return make_maze_env(layout=layout)  # the collector appends the policy's primer
 
 
 def collect(cfg: Config, world_model, frames: int, seed: int):
     actor = TanhGaussianActorHead(cfg.hidden_size, 2, action_high=2.0)  # zero output: pure noise
     policy = make_acting_policy(world_model, actor)
     layout = MazeLayout.load(cfg.layout, cfg.max_steps)
-    collector = Collector(functools.partial(make_env, layout, cfg.hidden_size), policy,
+    collector = Collector(functools.partial(make_env, layout), policy,
                           frames_per_batch=min(1000, frames), total_frames=frames,
-                          auto_register_policy_transforms=False)
+                          auto_register_policy_transforms=True)
     collector.set_seed(seed)
     data = torch.cat([b.reshape(-1).select(*REPLAY_KEYS) for b in collector])
     collector.shutdown()
@@ -193,7 +190,7 @@ def main(argv):
     run_dir = Path(cfg.run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
     torch.manual_seed(cfg.seed)
-    probe = make_env(MazeLayout.load(cfg.layout, cfg.max_steps), cfg.hidden_size)
+    probe = make_env(MazeLayout.load(cfg.layout, cfg.max_steps))
     obs_shape = probe.observation_spec["observation"].shape
     probe.close()
     world_model = VariationalRNN.for_pixels(obs_shape, z_dim=cfg.z_dim, hidden_size=cfg.hidden_size,

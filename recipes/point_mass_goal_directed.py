@@ -67,7 +67,7 @@ from torchrl.collectors import Collector  # noqa: E402
 from torchrl_aif.data import REPLAY_KEYS, make_sequence_replay_buffer, replay_capacity  # noqa: E402
 from torchrl_aif.envs.point_mass import make_point_mass_env, unwrap_point_mass  # noqa: E402
 from torchrl_aif.evaluation import evaluate_policy, json_safe, records_to_json  # noqa: E402
-from torchrl_aif.modules import VariationalRNN, make_state_primer  # noqa: E402
+from torchrl_aif.modules import VariationalRNN  # noqa: E402
 from torchrl_aif.planners import ActiveInferencePlanner  # noqa: E402
 from torchrl_aif.trainers import HabitualAgent, JointUpdater  # noqa: E402
 from torchrl_aif.utils import apply_overrides, config_from_dict  # noqa: E402
@@ -196,12 +196,15 @@ def parse_config(argv: list[str]) -> Config:
 
 
 # --- builders ------------------------------------------------------------------------------
-def make_env(cfg: Config, seed: int, goal_observation: bool = False):
+def make_env(cfg: Config, seed: int, goal_observation: bool = False, policy=None):
+    """The point mass; with ``policy``, also its primer (the collector's env gets it from the
+    collector: ``auto_register_policy_transforms``)."""
     kwargs = dataclasses.asdict(cfg.env)
     g = kwargs.pop("goal_offset")
     env = make_point_mass_env(goal_observation=goal_observation, goals=((g, -g), (-g, g)),
                               **kwargs)
-    env.append_transform(make_state_primer(cfg.model.hidden_size, 2))
+    if policy is not None:
+        env.append_transform(policy.make_tensordict_primer())
     env.set_seed(seed)
     return env
 
@@ -262,7 +265,7 @@ def main(argv: list[str]) -> dict:
 def train(cfg: Config, agent: HabitualAgent, history: list[dict]) -> dict:
     c = cfg.collector
     policy = agent.policy()
-    eval_env = make_env(cfg, cfg.eval.seed)
+    eval_env = make_env(cfg, cfg.eval.seed, policy=policy)
     replay_buffer = make_sequence_replay_buffer(
         replay_capacity(cfg.replay.max_episodes, cfg.env.max_steps), cfg.replay.num_slices,
         cfg.replay.slice_len)
@@ -270,7 +273,7 @@ def train(cfg: Config, agent: HabitualAgent, history: list[dict]) -> dict:
                            max_grad_norm=cfg.optim.max_grad_norm)
     collector = Collector(functools.partial(make_env, cfg, cfg.seed + 1), policy,
                           frames_per_batch=c.frames_per_batch, total_frames=c.total_frames,
-                          auto_register_policy_transforms=False)
+                          auto_register_policy_transforms=True)  # appends the primer
     bar = tqdm.tqdm(total=c.total_frames, unit="frame", disable=not cfg.progress,
                     dynamic_ncols=True)
     frames, recent, metrics = 0, [], {}
@@ -313,7 +316,7 @@ def train(cfg: Config, agent: HabitualAgent, history: list[dict]) -> dict:
 
 
 def evaluate(cfg: Config, run_dir: Path, agent: HabitualAgent, training: dict) -> dict:
-    env = make_env(cfg, cfg.eval.seed, goal_observation=True)
+    env = make_env(cfg, cfg.eval.seed, goal_observation=True, policy=agent.policy())
     n, seed = cfg.eval.episodes, cfg.eval.seed + 1  # not the seeds evaluated during training
     rows, report = {}, {"training": training, "planner": dataclasses.asdict(cfg.planner),
                         "episodes": n}

@@ -59,7 +59,7 @@ def test_deterministic_policy_recomputes_from_the_carried_state():
         out = wm.filter_step(batch["h"], batch["c"], wm.encoder(batch["observation"]),
                              sample=False)
         feature = wm.rnn(wm.prior(out.h)[0], out.h, out.c)[0]
-        action = policy[3].module.actor.sample(feature, deterministic=True)[0]
+        action = policy[2].module.actor.sample(feature, deterministic=True)[0]
     torch.testing.assert_close(batch["next", "h"], out.h)
     torch.testing.assert_close(batch["action"], action)
 

@@ -3,6 +3,7 @@
 from torchrl_aif.modules.policy import (
     ActingPolicy,
     CarryState,
+    HabitualLatent,
     MotorPolicy,
     PosteriorFilter,
     PriorLatent,
@@ -27,8 +28,8 @@ from torchrl_aif.modules.world_model import (
 
 __all__ = [
     "ActingPolicy", "BernoulliDecoder", "CarryState", "ConvEncoder", "GaussianDecoder",
-    "LatentPosterior", "LatentPrior", "MLPEncoder", "MotorPolicy", "PosteriorFilter",
-    "PriorLatent", "QValueHead", "RecurrentFeature", "RecurrentStep", "TanhGaussianActorHead",
-    "ValueHead", "VariationalRNN", "check_observation", "gaussian_kl", "make_acting_policy",
-    "make_state_primer", "observation_to_float", "ou_step",
+    "HabitualLatent", "LatentPosterior", "LatentPrior", "MLPEncoder", "MotorPolicy",
+    "PosteriorFilter", "PriorLatent", "QValueHead", "RecurrentFeature", "RecurrentStep",
+    "TanhGaussianActorHead", "ValueHead", "VariationalRNN", "check_observation", "gaussian_kl",
+    "make_acting_policy", "make_state_primer", "observation_to_float", "ou_step",
 ]

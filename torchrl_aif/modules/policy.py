@@ -5,7 +5,10 @@ One policy call at step ``t`` with ``x_t`` just observed and the carried state `
 1. :class:`PosteriorFilter` — ``z^q_{t-1} ~ q(. | h_{t-2}, x_t)``, ``h_{t-1} = LSTM(z^q_{t-1},
    h_{t-2})`` (the postdiction update), written as the *belief* state;
 2. :class:`PriorLatent` — ``z^p_t ~ p(. | h_{t-1})`` written to ``"z"``;
-3. (goal-directed only) a planner replaces ``"z"`` and the belief state;
+3. (goal-directed only) a planner computes ``"z"`` and the belief state in place of steps 1-2:
+   either in the policy (``make_acting_policy(..., planner=)``) or in the env
+   (:class:`~torchrl_aif.planners.ActiveInferenceTransform`, which marks its rows
+   ``"planned"``; :class:`HabitualLatent` then skips steps 1-2 there);
 4. :class:`RecurrentFeature` — ``h_t = LSTM(z_t, h_{t-1})``, the RL state; then
    :class:`MotorPolicy` — ``a_t ~ pi(h_t)`` with temporally correlated noise;
 5. :class:`CarryState` — write ``h_{t-1}`` as ``("next", "h")``, ``("next", "c")``.
@@ -27,6 +30,7 @@ from torchrl_aif.modules.world_model import VariationalRNN
 
 __all__ = [
     "CarryState",
+    "HabitualLatent",
     "MotorPolicy",
     "PosteriorFilter",
     "PriorLatent",
@@ -82,6 +86,42 @@ class PriorLatent(TensorDictModule):
                  prior_keys=("prior_loc", "prior_scale")):
         super().__init__(_PriorLatent(world_model), in_keys=[belief_h_key],
                          out_keys=[z_key, *prior_keys])
+
+
+class HabitualLatent(TensorDictModuleBase):
+    """Steps 1-2 (posterior filter, then prior sample), skipped where the env already planned.
+
+    Rows whose ``planned_key`` entry is ``True`` (written by
+    :class:`~torchrl_aif.planners.ActiveInferenceTransform`) keep the ``z`` and belief state
+    the env wrote; the others get the habitual ones. Without the key every row is habitual, so
+    the same policy acts habitually on a plain env and goal-directed on a planning one.
+    """
+
+    def __init__(self, posterior: PosteriorFilter, prior: PriorLatent,
+                 planned_key="planned"):
+        super().__init__()
+        self.posterior, self.prior = posterior, prior
+        self.planned_key = planned_key
+        self.z_key = prior.out_keys[0]
+        self.belief_keys = list(posterior.out_keys)
+        self.in_keys = list(dict.fromkeys([*posterior.in_keys, *prior.in_keys]))
+        self.out_keys = list(dict.fromkeys([*posterior.out_keys, *prior.out_keys]))
+
+    def forward(self, tensordict):
+        planned = tensordict.get(self.planned_key, None)
+        if planned is None or not planned.any():
+            return self.prior(self.posterior(tensordict))
+        if planned.all():
+            return tensordict
+        keys = [self.z_key, *self.belief_keys]
+        kept = {k: tensordict.get(k) for k in keys}
+        self.prior(self.posterior(tensordict))
+        rows = planned.reshape(*tensordict.batch_size, -1).any(-1)
+        for k, v in kept.items():
+            new = tensordict.get(k)
+            mask = rows.reshape(*rows.shape, *([1] * (new.ndim - rows.ndim)))
+            tensordict.set(k, torch.where(mask, v, new))
+        return tensordict
 
 
 class _RecurrentFeature(nn.Module):
@@ -185,8 +225,9 @@ def make_acting_policy(world_model: VariationalRNN, actor: TanhGaussianActorHead
         >>> policy(td)["action"].shape
         torch.Size([2])
     """
-    if planner is None:
-        modules = [PosteriorFilter(world_model, observation_key), PriorLatent(world_model)]
+    if planner is None:  # steps 1-2, skipped on rows an ActiveInferenceTransform planned
+        modules = [HabitualLatent(PosteriorFilter(world_model, observation_key),
+                                  PriorLatent(world_model))]
     else:  # the planner writes both the belief and z: it replaces steps 1 and 2
         modules = [planner]
     modules += [RecurrentFeature(world_model), MotorPolicy(actor, theta), CarryState()]

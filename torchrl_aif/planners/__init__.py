@@ -2,8 +2,9 @@
 
 :class:`ActiveInferencePlanner` is the paper's error regression (gradient descent on the
 latents); :class:`CEMLatentPlanner` minimises the same free energy by the cross-entropy
-method. Both sit in the acting policy after the prior step
-(:func:`~torchrl_aif.modules.make_acting_policy`, ``planner=``).
+method. Either sits in the acting policy in place of the posterior and prior steps
+(:func:`~torchrl_aif.modules.make_acting_policy`, ``planner=``) or, wrapped in
+:class:`ActiveInferenceTransform`, in the env, before the unchanged habitual policy.
 """
 
 from torchrl_aif.planners.active_inference import ActiveInferencePlanner, LatentPlannerBase
@@ -16,9 +17,11 @@ from torchrl_aif.planners.objective import (
     plan_targets,
     select_plan,
 )
+from torchrl_aif.planners.transform import ActiveInferenceTransform
 
 __all__ = [
     "ActiveInferencePlanner",
+    "ActiveInferenceTransform",
     "CEMLatentPlanner",
     "LatentPlannerBase",
     "PlanFreeEnergy",

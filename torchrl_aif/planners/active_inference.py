@@ -10,6 +10,7 @@ paper's way: gradient descent (RMSProp) on ``A^mu``, ``A^sigma``, ``A^c`` (appen
 from __future__ import annotations
 
 import math
+import sys
 import warnings
 from collections.abc import Sequence
 
@@ -31,6 +32,23 @@ from torchrl_aif.planners.objective import (
 )
 
 __all__ = ["ActiveInferencePlanner", "LatentPlannerBase"]
+
+
+def _refuse_callable_transform(planner, depth: int = 8) -> None:
+    """Fail where ``env.append_transform(planner)`` wrapped the bare planner in TorchRL's
+    callable transform: it would plan on every step and the policy would then act from its
+    own prior, a silent no-op."""
+    frame = sys._getframe(2)
+    for _ in range(depth):
+        if frame is None:
+            return
+        if type(frame.f_locals.get("self")).__name__ == "_CallableTransform":
+            raise TypeError(
+                f"{type(planner).__name__} was appended to an env as a bare callable; the "
+                "policy would ignore its plans. Append ActiveInferenceTransform(planner) "
+                "(torchrl_aif.planners) instead, or give the planner to "
+                "make_acting_policy(..., planner=planner)")
+        frame = frame.f_back
 
 
 class LatentPlannerBase(TensorDictModuleBase):
@@ -147,6 +165,7 @@ class LatentPlannerBase(TensorDictModuleBase):
         raise NotImplementedError
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        _refuse_callable_transform(self)
         batch_shape = tuple(tensordict.batch_size)
         n_env = math.prod(batch_shape)
         observation = tensordict.get(self.observation_key, None)
