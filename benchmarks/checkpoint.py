@@ -1,7 +1,10 @@
-"""Checkpoint size and save time of the replay buffer: the whole storage (``rb.dumps``, the
-earlier format) against the filled part with checksums (``save_replay`` + manifest), in the
-same process, for maze-shaped frames (uint8 [16, 16, 16] observation and next observation,
-LSTM state 2 x 256 floats) in a buffer of the paper's capacity (100,000 frames).
+"""Checkpoint size and save time of the replay buffer, in the same process, for maze-shaped
+frames (uint8 [16, 16, 16] observation and next observation) in a buffer of the paper's
+capacity (100,000 frames) and 40-frame episodes: the earliest format (the whole storage by
+``rb.dumps``; each frame with its next observation and the acting LSTM state, 2 x 256 floats),
+the filled part with checksums (``save_replay`` + manifest) of the same frames, and the current
+buffer (:class:`~torchrl_aif.data.SequenceReplayBuffer`: each observation once, the episodes'
+last next observations in a side table, no LSTM state, which ``BurnIn`` recomputes).
 
     python benchmarks/checkpoint.py --frames 20000 100000
 """
@@ -18,13 +21,20 @@ from pathlib import Path
 
 import torch
 from tensordict import TensorDict
+from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 
-from torchrl_aif.data import make_sequence_replay_buffer
+from torchrl_aif.data import REPLAY_KEYS, make_sequence_replay_buffer
 from torchrl_aif.utils.checkpoint import CheckpointManager
 
 
-def fill(frames: int, capacity: int):
+def fill(frames: int, capacity: int, earlier: bool):
+    """``earlier``: the earlier buffer (a plain TensorDictReplayBuffer: both observations and
+    the LSTM state in every frame); else the current one."""
     rb = make_sequence_replay_buffer(capacity)
+    keys = [*REPLAY_KEYS, *(("h", "c") if earlier else ())]
+    if earlier:
+        rb = TensorDictReplayBuffer(storage=LazyTensorStorage(capacity), sampler=rb.sampler,
+                                    batch_size=rb.batch_size)
     chunk = 5000
     for start in range(0, frames, chunk):
         n = min(chunk, frames - start)
@@ -32,11 +42,15 @@ def fill(frames: int, capacity: int):
             "observation": torch.randint(0, 256, (n, 16, 16, 16), dtype=torch.uint8),
             ("next", "observation"): torch.randint(0, 256, (n, 16, 16, 16), dtype=torch.uint8),
             "h": torch.randn(n, 256), "c": torch.randn(n, 256), "z": torch.randn(n, 16),
-            "action": torch.randn(n, 2), "step_count": torch.zeros(n, 1, dtype=torch.int64),
+            "action": torch.randn(n, 2),
+            "step_count": (torch.arange(start, start + n) % 40)[:, None],
+            "is_init": torch.zeros(n, 1, dtype=torch.bool),
             ("collector", "traj_ids"): (torch.arange(start, start + n) // 40),
             ("next", "reward"): torch.zeros(n, 1),
-            ("next", "done"): torch.zeros(n, 1, dtype=torch.bool),
-        }, [n]))
+            ("next", "done"): (torch.arange(start, start + n) % 40 == 39)[:, None],
+            ("next", "terminated"): torch.zeros(n, 1, dtype=torch.bool),
+            ("next", "truncated"): torch.zeros(n, 1, dtype=torch.bool),
+        }, [n]).select(*keys))
     return rb
 
 
@@ -50,23 +64,26 @@ def main(argv=None):
     parser.add_argument("--capacity", type=int, default=100_000)
     args = parser.parse_args(argv)
     print(f"hardware: {platform.machine()}, {os.cpu_count()} CPUs, torch {torch.__version__}")
-    print("frames   | whole storage: MB, s | filled part + manifest: MB, s | size ratio")
+    print("frames   | earliest (whole storage, next obs + LSTM state): MB, s | filled part, "
+          "same frames: MB, s | current (each obs once, no LSTM state): MB, s | earliest / "
+          "current")
     for frames in args.frames:
-        rb = fill(frames, args.capacity)
+        rows = []
         with tempfile.TemporaryDirectory() as tmp:
             tmp = Path(tmp)
+            rb = fill(frames, args.capacity, earlier=True)
             t = time.perf_counter()
             rb.dumps(tmp / "whole")
-            t_whole = time.perf_counter() - t
-            s_whole = size(tmp / "whole")
+            rows.append((size(tmp / "whole"), time.perf_counter() - t))
             shutil.rmtree(tmp / "whole")
-            t = time.perf_counter()
-            CheckpointManager(tmp / "run").save("c", {"counters": {"frames": frames}}, rb)
-            t_new = time.perf_counter() - t
-            s_new = size(tmp / "run" / "checkpoints" / "c")
-        print(f"{frames:>8} | {s_whole / 1e6:8.0f}, {t_whole:5.1f} | {s_new / 1e6:8.0f}, "
-              f"{t_new:5.1f} | {s_whole / s_new:5.2f}x   ({s_new / frames / 1e3:.1f} KB/frame)")
-
+            for name, state in (("state", True), ("current", False)):
+                rb = fill(frames, args.capacity, earlier=state)
+                t = time.perf_counter()
+                CheckpointManager(tmp / name).save("c", {"counters": {"frames": frames}}, rb)
+                rows.append((size(tmp / name / "checkpoints" / "c"), time.perf_counter() - t))
+        cells = " | ".join(f"{b / 1e6:8.0f}, {s:5.1f} ({b / frames / 1e3:.1f} KB/frame)"
+                           for b, s in rows)
+        print(f"{frames:>8} | {cells} | {rows[0][0] / rows[-1][0]:5.2f}x")
 
 if __name__ == "__main__":
     main()

@@ -59,7 +59,7 @@ class ModelConfig:
     sac_hidden: tuple[int, ...] = (256, 256)  # Haarnoja et al. (2019)
     kl_weight: float = 1.0  # free energy, Eq. (5)
     # latent steering (README "Design decisions"); the defaults are the original method
-    rl_latent: Literal["prior", "acting"] = "prior"  # RL state from a fresh prior z / acting z
+    rl_latent: Literal["prior", "acting", "hybrid"] = "prior"  # RL state: prior z, acting z, both
     consistency_weight: float = 0.0  # actor on the posterior branch reproduces the taken action
     score_last_frame: bool = False  # the free energy also scores each slice's last next frame
 

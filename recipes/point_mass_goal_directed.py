@@ -96,7 +96,7 @@ class ModelConfig:
     sac_hidden: tuple[int, ...] = (64, 64)
     kl_weight: float = 1.0  # free energy, Eq. (5)
     # latent steering (README "Design decisions"); the defaults are the original method
-    rl_latent: Literal["prior", "acting"] = "prior"
+    rl_latent: Literal["prior", "acting", "hybrid"] = "prior"
     consistency_weight: float = 0.0
     score_last_frame: bool = False
 

@@ -8,7 +8,7 @@ from torchrl_aif.modules import VariationalRNN
 HIDDEN = 16
 
 
-def _episodes(lengths, obs_dim=3, seed=0):
+def _episodes(lengths, obs_dim=3, seed=0, stored_state=False):
     g = torch.Generator().manual_seed(seed)
     tds = []
     for traj, length in enumerate(lengths):
@@ -17,9 +17,11 @@ def _episodes(lengths, obs_dim=3, seed=0):
             "observation": obs[:-1], ("next", "observation"): obs[1:],
             "step_count": torch.arange(length)[:, None],
             ("collector", "traj_ids"): torch.full((length,), traj),
-            "h": torch.full((length, HIDDEN), 7.0), "c": torch.full((length, HIDDEN), 7.0),
             ("next", "done"): (torch.arange(length) == length - 1)[:, None],
         }, [length]))
+        if stored_state:  # the earlier buffer format, which stored the acting LSTM state
+            tds[-1]["h"] = torch.full((length, HIDDEN), 7.0)
+            tds[-1]["c"] = torch.full((length, HIDDEN), 7.0)
     return tds
 
 
@@ -54,7 +56,6 @@ def test_burn_in_state_equals_filtering_the_whole_episode():
     rb.extend(torch.cat(episodes))
     burn_in = BurnIn(wm, rb, sample=False)
     batch = burn_in(rb.sample())
-    assert burn_in.stored_state_rows == 0
     checked = 0
     for b in range(batch.shape[0]):
         traj, k = int(batch["collector", "traj_ids"][b, 0]), int(batch["step_count"][b, 0])
@@ -67,14 +68,114 @@ def test_burn_in_state_equals_filtering_the_whole_episode():
     assert checked > 0  # some slices did start mid-episode
 
 
-def test_burn_in_falls_back_to_the_stored_state_when_the_episode_start_was_overwritten():
+def test_burn_in_masks_slices_whose_episode_start_was_overwritten():
     wm = VariationalRNN.for_vectors(3, z_dim=2, hidden_size=HIDDEN, embed_size=16)
     rb = make_sequence_replay_buffer(50, num_slices=4, slice_len=4)
     rb.extend(torch.cat(_episodes([30, 30])))  # the ring buffer overwrites episode 0's start
     burn_in = BurnIn(wm, rb, sample=False)
+    seen = 0
+    for _ in range(20):
+        sample = rb.sample()
+        before = sample["collector", "mask"].clone()
+        batch = burn_in(sample)
+        assert batch["h"].shape == (4, 4, HIDDEN) and (batch["h"][:, 1:] == 0).all()
+        survivors = batch["collector", "traj_ids"][:, 0] == 0
+        mask = batch["collector", "mask"]
+        assert not mask[survivors].any()  # episode 0 lost its start: out of the losses
+        assert torch.equal(mask[~survivors], before[~survivors])  # the others untouched
+        seen += int(survivors.sum())
+    assert seen > 0 and burn_in.dropped_rows == seen
+
+
+def test_a_buffer_of_the_earlier_format_loads_and_its_stored_state_is_ignored(tmp_path):
+    from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
+
+    from torchrl_aif.utils.checkpoint import load_replay, save_replay
+
+    data = torch.cat(_episodes([12, 9], stored_state=True))  # next obs + h/c in every frame
+    old = TensorDictReplayBuffer(storage=LazyTensorStorage(100), batch_size=8)
+    old.extend(data)
+    save_replay(old, tmp_path / "r")
+    rb = make_sequence_replay_buffer(100, num_slices=2, slice_len=4)
+    load_replay(rb, tmp_path / "r")
+    assert ("next", "observation") not in rb.storage[:].keys(True)
+    found, values = rb.next_observations(torch.arange(21))
+    assert found.all() and torch.equal(values, data["next", "observation"])
+    wm = VariationalRNN.for_vectors(3, z_dim=2, hidden_size=HIDDEN, embed_size=16)
+    batch = BurnIn(wm, rb, sample=False)(rb.sample())
+    assert not (batch["h"][:, 0] == 7.0).any()  # recomputed, never the stored 7.0
+
+
+def _stream(lengths, unfinished_last=False, obs_dim=3, seed=0):
+    """Episodes as a collector writes them, and each frame's true next observation."""
+    data = torch.cat(_episodes(lengths, obs_dim, seed))
+    if unfinished_last:
+        data["next", "done"][-1] = False
+    return data
+
+
+def _check_linked(rb, data, draws=20):
+    """Every valid sampled entry carries its frame's true next observation."""
+    checked = 0
+    for _ in range(draws):
+        batch = rb.sample()
+        mask = batch["collector", "mask"]
+        frames = batch["index"].reshape(batch.shape)[mask]
+        truth = data["next", "observation"][frames]
+        torch.testing.assert_close(batch["next", "observation"][mask], truth, rtol=0, atol=0)
+        checked += int(mask.sum())
+    return checked
+
+
+def test_each_observation_is_stored_once_and_the_next_one_rebuilt_at_sampling():
+    rb = make_sequence_replay_buffer(1000, num_slices=8, slice_len=8)
+    data = _stream([30, 25, 40])
+    rb.extend(data)
+    assert ("next", "observation") not in rb.storage[:].keys(True)  # stored once
+    assert sorted(rb.final_observations()["index"].tolist()) == [29, 54, 94]  # episode ends
+    assert _check_linked(rb, data) > 0
+    assert rb.unlinked == 0
+
+
+def test_next_observations_survive_the_ring_buffer_overwriting_old_episodes():
+    rb = make_sequence_replay_buffer(50, num_slices=4, slice_len=6)
+    data = _stream([30, 30, 15])  # 75 frames in 50 positions: positions 0-24 rewritten
+    for start in range(0, 75, 10):  # written in collector-sized batches
+        rb.extend(data[start:start + 10])
+    final = rb.final_observations()["index"].tolist()
+    # the ends of the episodes: frames 29, 59 (at position 9) and 74 (at 24); the ends of the
+    # 10-frame writes were dropped as the next writes continued their episodes
+    assert sorted(final) == [9, 24, 29]
+    for _ in range(20):
+        batch = rb.sample()
+        mask = batch["collector", "mask"]
+        position = batch["index"].reshape(batch.shape)[mask]
+        frame = torch.where(position < 25, position + 50, position)  # the frame now there
+        torch.testing.assert_close(batch["next", "observation"][mask],
+                                   data["next", "observation"][frame], rtol=0, atol=0)
+
+
+def test_the_last_frame_of_each_write_keeps_its_next_observation():
+    rb = make_sequence_replay_buffer(100, num_slices=4, slice_len=20)
+    data = _stream([20], unfinished_last=True)  # the episode goes on after frame 19
+    rb.extend(data[:10])
+    rb.extend(data[10:])
+    # frame 9's entry went when the second write continued its episode; 19 waits for its own
+    assert sorted(rb.final_observations()["index"].tolist()) == [19]
+    assert _check_linked(rb, data) > 0 and rb.unlinked == 0
+
+
+def test_frames_written_without_their_next_observation_are_left_out_of_the_losses():
+    rb = make_sequence_replay_buffer(100, num_slices=4, slice_len=20)
+    rb.extend(_stream([20], unfinished_last=True).exclude(("next", "observation")))
+    seen = 0
     for _ in range(10):
-        batch = burn_in(rb.sample())
-        survivors = (batch["collector", "traj_ids"][:, 0] == 0)
-        if survivors.any():
-            assert (batch["h"][survivors, 0] == 7.0).all()
-    assert burn_in.stored_state_rows > 0
+        batch = rb.sample()
+        newest = batch["index"].reshape(batch.shape) == 19
+        assert not batch["collector", "mask"][newest].any()
+        assert batch["collector", "mask"][~newest & (batch["index"].reshape(batch.shape) < 19)
+                                          ].all()
+        seen += int(newest.sum())
+    assert seen > 0 and rb.unlinked == seen
+    found, _ = rb.next_observations(torch.tensor([18, 19]))
+    assert found.tolist() == [True, False]

@@ -121,3 +121,25 @@ def test_consistency_loss_is_zero_when_the_actor_already_reproduces_the_action()
 def test_invalid_latent_steering_options_name_the_option(kwargs, message):
     with pytest.raises(ValueError, match=message):
         _agent(**kwargs)
+
+
+@pytest.mark.parametrize("rl_latent, prior_gets_actor_gradient, q_depends_on_z", [
+    ("prior", True, False), ("acting", False, True), ("hybrid", True, True)])
+def test_which_losses_read_the_acting_latent_and_which_train_the_prior(
+        rl_latent, prior_gets_actor_gradient, q_depends_on_z):
+    """"hybrid": the critic sees the latent of the stored action, while the actor loss (on a
+    fresh prior sample) still sends its gradient into the prior network, as in "prior"."""
+    agent = _agent(rl_latent=rl_latent)
+    td = _batch()
+    torch.manual_seed(5)
+    losses = agent.loss(td.clone())
+    losses["loss_actor"].backward()
+    prior_grad = sum(float(p.grad.abs().sum()) for p in agent.world_model.prior.parameters()
+                     if p.grad is not None)
+    assert (prior_grad > 0) is prior_gets_actor_gradient
+    other = td.clone()
+    other["z"] = -other["z"]
+    torch.manual_seed(5)
+    changed = float(agent.loss(other)["loss_qvalue"]) != pytest.approx(
+        float(losses["loss_qvalue"]), rel=1e-6)
+    assert changed is q_depends_on_z

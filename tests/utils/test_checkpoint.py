@@ -55,6 +55,26 @@ def test_only_the_filled_part_of_the_buffer_is_written(tmp_path):
     assert size["small"] * 5 == size["full"]
 
 
+def test_round_trip_keeps_the_episodes_last_next_observations(tmp_path):
+    rb = make_sequence_replay_buffer(CAPACITY, num_slices=2, slice_len=4)
+    obs = torch.randint(0, 256, (31, 4, 4), dtype=torch.uint8,
+                        generator=torch.Generator().manual_seed(1))
+    done = torch.zeros(30, 1, dtype=torch.bool)
+    done[[9, 19, 29]] = True  # three episodes of 10 frames
+    rb.extend(TensorDict({"observation": obs[:-1], ("next", "observation"): obs[1:],
+                          ("next", "done"): done, "step_count": (torch.arange(30) % 10)[:, None],
+                          ("collector", "traj_ids"): torch.arange(30) // 10}, [30]))
+    meta = save_replay(rb, tmp_path / "r")
+    assert meta["final_observations"] == 3
+    fresh = make_sequence_replay_buffer(CAPACITY, num_slices=2, slice_len=4)
+    load_replay(fresh, tmp_path / "r")
+    found, values = fresh.next_observations(torch.arange(30))
+    assert found.all() and torch.equal(values, obs[1:])  # every frame's next observation
+    (tmp_path / "r" / "final_observations.pt").unlink()
+    with pytest.raises(FileNotFoundError):
+        load_replay(make_sequence_replay_buffer(CAPACITY, 2, 4), tmp_path / "r")
+
+
 def _two_checkpoints(tmp_path):
     manager = CheckpointManager(tmp_path)
     for frames in (30, 45):

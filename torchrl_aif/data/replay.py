@@ -14,12 +14,16 @@ from torchrl.data import LazyMemmapStorage, LazyTensorStorage, SliceSampler, Ten
 
 from torchrl_aif.modules.world_model import VariationalRNN
 
-__all__ = ["BurnIn", "REPLAY_KEYS", "make_sequence_replay_buffer", "replay_capacity"]
+_NEXT_OBS = ("next", "observation")
+
+__all__ = ["BurnIn", "REPLAY_KEYS", "SequenceReplayBuffer", "make_sequence_replay_buffer",
+           "replay_capacity"]
 
 #: The keys a collector batch keeps in the buffer (the policy's intermediate keys are dropped).
-#: ``"z"`` is the latent the action was generated from (prior sample or planned).
+#: ``"z"`` is the latent the action was generated from (prior sample or planned). The carried
+#: LSTM state is not stored: :class:`BurnIn` recomputes it at each slice's first frame.
 REPLAY_KEYS = (
-    "observation", "action", "z", "h", "c", "step_count", "is_init", ("collector", "traj_ids"),
+    "observation", "action", "z", "step_count", "is_init", ("collector", "traj_ids"),
     ("next", "observation"), ("next", "reward"), ("next", "done"), ("next", "terminated"),
     ("next", "truncated"),
 )
@@ -37,6 +41,140 @@ def replay_capacity(max_episodes: int, max_episode_steps: int) -> int:
     return int(max_episodes * max_episode_steps)
 
 
+class SequenceReplayBuffer(TensorDictReplayBuffer):
+    """A ``TensorDictReplayBuffer`` of trajectories that stores each observation once.
+
+    ``extend`` drops ``("next", observation)`` from the frames: within an episode it is the
+    observation of the frame written after it. A frame whose successor is not its episode's next
+    frame (the last frame of each episode; the last frame written, until the next write
+    continues its episode) keeps its own, in a side table indexed by storage position (entries
+    of overwritten positions are dropped). ``sample`` puts ``("next", observation)`` back: from
+    the slice itself, from the side table, or from the next stored frame (checked: same
+    trajectory, next step). A sampled frame whose next observation cannot be found (only for
+    frames written without it) is left out of the losses (its ``mask_key`` entry set to
+    ``False``; counted in :attr:`unlinked`). Frames are expected in time order per trajectory
+    within a write (as a collector's batch of one env is).
+    """
+
+    def __init__(self, *args, observation_key="observation", traj_key=("collector", "traj_ids"),
+                 step_count_key="step_count", done_key=("next", "done"),
+                 mask_key=("collector", "mask"), **kwargs):
+        super().__init__(*args, **kwargs)
+        self.observation_key = observation_key
+        self.next_observation_key = ("next", observation_key)
+        self.traj_key, self.step_count_key = traj_key, step_count_key
+        self.done_key, self.mask_key = done_key, mask_key
+        self._final: dict[int, torch.Tensor] = {}  # storage index -> next observation
+        self._pending = None  # the last frame written, kept until the next write continues it
+        self.unlinked = 0
+
+    # --- writing ----------------------------------------------------------------------------
+    def extend(self, data, *args, **kwargs):
+        nxt = data.get(self.next_observation_key, None)
+        stored = data if nxt is None else data.exclude(self.next_observation_key)
+        index = super().extend(stored, *args, **kwargs)
+        flat = torch.as_tensor(index).reshape(-1).tolist()
+        for i in flat:
+            self._final.pop(i, None)
+        if nxt is not None:
+            n = len(flat)
+            nxt = nxt.reshape(n, *nxt.shape[data.ndim:])
+            frames = data.reshape(-1)
+            # kept: frames whose successor in this write is not their episode's next frame
+            # (episode ends, and the last frame written, whose successor comes later if ever)
+            keep = torch.ones(n, dtype=torch.bool)
+            if n > 1 and self.traj_key in frames.keys(True):
+                keep[:-1] = ~self._follows(frames[:-1], frames[1:])
+            done = frames.get(self.done_key, None)
+            if done is not None:
+                keep |= done.reshape(n, -1).any(-1).cpu()
+            pending, self._pending = self._pending, None
+            if (pending is not None and pending[0] not in flat and pending[0] in self._final
+                    and bool(self._follows(pending[1], frames[:1]).all())):
+                del self._final[pending[0]]  # this write continues the previous one's episode
+            for row in keep.nonzero().reshape(-1).tolist():
+                self._final[flat[row]] = nxt[row].clone()
+            if done is None or not bool(done.reshape(n, -1)[-1].any()):
+                self._pending = (flat[-1], frames[-1:].select(
+                    *[k for k in (self.traj_key, self.step_count_key)
+                      if k in frames.keys(True)]))
+        return index
+
+    def final_observations(self) -> dict:
+        """The side table as tensors (``index [M]``, ``observation [M, *obs]``), to save."""
+        keys = sorted(self._final)
+        obs = (torch.stack([self._final[k] for k in keys]) if keys else torch.empty(0))
+        return {"index": torch.tensor(keys, dtype=torch.int64), "observation": obs}
+
+    def load_final_observations(self, state: dict) -> None:
+        index, obs = state["index"], state["observation"]
+        if len(index) != len(obs):
+            raise ValueError(f"{len(index)} final-observation indices for {len(obs)} frames")
+        self._final = {int(i): o.clone() for i, o in zip(index, obs, strict=True)}
+
+    def next_observations(self, index: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """The next observations of the frames at storage positions ``index`` (``[N]``):
+        ``(found [N] bool, observations [found.sum(), *obs])``."""
+        return self._lookup(torch.as_tensor(index, dtype=torch.int64).reshape(-1))
+
+    def _follows(self, a, b):
+        same = a.get(self.traj_key).reshape(-1) == b.get(self.traj_key).reshape(-1)
+        if self.step_count_key in a.keys(True):
+            same &= (a.get(self.step_count_key).reshape(-1) + 1
+                     == b.get(self.step_count_key).reshape(-1))
+        return same.cpu()
+
+    # --- reading ----------------------------------------------------------------------------
+    def sample(self, *args, **kwargs):
+        out = super().sample(*args, **kwargs)
+        batch = out[0] if isinstance(out, tuple) else out
+        if self.next_observation_key not in batch.keys(True):
+            self._link(batch)
+        return out
+
+    def _link(self, batch: TensorDictBase) -> None:
+        obs = batch.get(self.observation_key)
+        lead = batch.ndim
+        index = batch.get("index").reshape(*batch.shape)
+        mask = batch.get(self.mask_key, None)
+        mask = (torch.ones(batch.shape, dtype=torch.bool, device=obs.device) if mask is None
+                else mask.reshape(batch.shape).clone())
+        nxt = torch.zeros_like(obs)
+        linked = torch.zeros(batch.shape, dtype=torch.bool, device=obs.device)
+        if lead == 2 and batch.shape[1] > 1:  # within the slice: the next entry
+            inner = self._follows(batch[:, :-1].reshape(-1), batch[:, 1:].reshape(-1))
+            inner = inner.reshape(batch.shape[0], -1).to(obs.device)
+            nxt[:, :-1][inner] = obs[:, 1:][inner]
+            linked[:, :-1] = inner
+        todo = (~linked & mask).nonzero(as_tuple=True)
+        if todo[0].numel():
+            found, values = self._lookup(index[todo].reshape(-1).cpu())
+            hit = tuple(t[found.to(t.device)] for t in todo)
+            nxt[hit] = values.to(nxt.device, nxt.dtype)
+            miss = tuple(t[~found.to(t.device)] for t in todo)
+            mask[miss] = False
+            self.unlinked += int((~found).sum())
+        batch.set(self.next_observation_key, nxt)
+        batch.set(self.mask_key, mask)
+
+    def _lookup(self, index: torch.Tensor):
+        """``(found [N], next observations [found.sum(), *obs])`` of storage positions."""
+        storage = self.storage
+        succ = (index + 1) % storage.max_size
+        stored = succ < len(storage)
+        here = storage[index]
+        there = storage[torch.where(stored, succ, index)]
+        follows = stored & self._follows(here, there)  # a new episode has a new trajectory id
+        values = there.get(self.observation_key).clone()
+        found = follows.clone()
+        for row, i in enumerate(index.tolist()):
+            final = self._final.get(i)
+            if final is not None:
+                values[row] = final
+                found[row] = True
+        return found, values[found]
+
+
 def make_sequence_replay_buffer(
     capacity: int,
     num_slices: int = 8,
@@ -45,12 +183,13 @@ def make_sequence_replay_buffer(
     scratch_dir: str | None = None,
     traj_key=("collector", "traj_ids"),
 ) -> TensorDictReplayBuffer:
-    """``TensorDictReplayBuffer`` + ``SliceSampler`` giving ``[num_slices, slice_len]`` batches.
+    """:class:`SequenceReplayBuffer` + ``SliceSampler`` giving ``[num_slices, slice_len]``
+    batches.
 
     Paper defaults: 8 slices of length 16 (A.2.2). Short episodes (a goal reached in fewer than
     ``slice_len`` steps) are kept and padded; ``("collector", "mask")`` marks valid entries.
     ``scratch_dir`` puts the storage in memory-mapped files (for large buffers and checkpoints).
-    Pixels are stored as the env gives them (uint8).
+    Pixels are stored as the env gives them (uint8), each observation once.
     """
     if scratch_dir is None:
         storage = LazyTensorStorage(capacity, device=device)
@@ -58,18 +197,20 @@ def make_sequence_replay_buffer(
         storage = LazyMemmapStorage(capacity, scratch_dir=scratch_dir, device=device)
     sampler = SliceSampler(slice_len=slice_len, traj_key=traj_key, strict_length=False,
                            output_layout="batch_time")
-    return TensorDictReplayBuffer(storage=storage, sampler=sampler,
-                                  batch_size=num_slices * slice_len)
+    return SequenceReplayBuffer(storage=storage, sampler=sampler,
+                                batch_size=num_slices * slice_len, traj_key=traj_key)
 
 
 class BurnIn:
     """Recompute the carried state ``(h, c)`` at the first frame of every sampled slice.
 
     For a slice starting at frame ``k`` of its episode (``step_count``), frames ``0..k-1`` are
-    read back from the buffer and filtered from the zero state without gradient; the result
-    replaces the stored state under ``state_keys`` at the slice's first frame. If the episode
-    start has been overwritten in the ring buffer (the oldest episode), the state the acting
-    policy stored with the frame is kept instead and counted in :attr:`stored_state_rows`.
+    read back from the buffer and filtered from the zero state without gradient; the result is
+    written under ``state_keys`` at the slice's first frame (the other frames get zeros: the
+    losses read the first frame only). If the episode start has been overwritten in the ring
+    buffer (the oldest episode), the slice is left out of the losses (its ``mask_key`` entries
+    set to ``False``, counted in :attr:`dropped_rows`). A state stored with the frames (the
+    earlier buffer format) is ignored.
 
     Args:
         world_model: the model whose filter is replayed.
@@ -80,15 +221,16 @@ class BurnIn:
     def __init__(self, world_model: VariationalRNN, replay_buffer: TensorDictReplayBuffer,
                  observation_key="observation", state_keys=("h", "c"),
                  step_count_key="step_count", traj_key=("collector", "traj_ids"),
-                 sample: bool = True):
+                 mask_key=("collector", "mask"), sample: bool = True):
         self.world_model = world_model
         self.replay_buffer = replay_buffer
         self.observation_key = observation_key
         self.state_keys = tuple(state_keys)
         self.step_count_key = step_count_key
         self.traj_key = traj_key
+        self.mask_key = mask_key
         self.sample = sample
-        self.stored_state_rows = 0
+        self.dropped_rows = 0
         self.burned_rows = 0
         #: the burn-in needs only the states: no prior, no KL (``True``: compute them anyway,
         #: the earlier cost)
@@ -127,18 +269,22 @@ class BurnIn:
         has_prefix = (offset > 0).to(device)[:, None]
         h_new = torch.where(has_prefix, out.h[:, -1], torch.zeros_like(out.h[:, -1]))
         c_new = torch.where(has_prefix, out.c[:, -1], torch.zeros_like(out.c[:, -1]))
-        stored_h = batch.get(self.state_keys[0])[:, 0]
-        stored_c = batch.get(self.state_keys[1])[:, 0]
-        intact_d = intact.to(device)[:, None]
-        h_new = torch.where(intact_d, h_new, stored_h)
-        c_new = torch.where(intact_d, c_new, stored_c)
-        self.stored_state_rows += int((~intact).sum())
         self.burned_rows += int((intact & (offset > 0)).sum())
+        broken = int((~intact).sum())
+        if broken:
+            mask = batch.get(self.mask_key, None)
+            mask = (torch.ones(batch.shape, dtype=torch.bool, device=device)
+                    if mask is None else mask.clone())
+            mask &= intact.to(device).reshape(-1, *([1] * (mask.ndim - 1)))
+            batch.set(self.mask_key, mask)
+            self.dropped_rows += broken
         return self._write(batch, h_new, c_new)
 
     def _write(self, batch, h, c):
         for key, value in zip(self.state_keys, (h, c), strict=True):
-            full = batch.get(key).clone()
+            full = batch.get(key, None)
+            full = (value.new_zeros(*batch.shape, value.shape[-1]) if full is None
+                    else full.clone())
             full[:, 0] = value
             batch.set(key, full)
         return batch

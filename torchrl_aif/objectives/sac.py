@@ -49,7 +49,11 @@ class SACv1Loss(nn.Module):
     def alpha(self) -> torch.Tensor:
         return self.log_alpha.exp().detach()
 
-    def forward(self, feature, action, reward, next_feature, terminated, mask=None):
+    def forward(self, feature, action, reward, next_feature, terminated, mask=None,
+                actor_feature=None):
+        """``feature`` is the state of the stored ``action`` (Q loss); ``actor_feature`` (default:
+        the same) the state the actor, the value and the temperature are trained on."""
+        actor_feature = feature if actor_feature is None else actor_feature
         alpha = self.alpha
         with torch.no_grad():
             target = reward + self.gamma * (~terminated).to(reward.dtype) * \
@@ -57,13 +61,14 @@ class SACv1Loss(nn.Module):
         q = self.qvalue(feature, action)
         loss_q = 0.5 * masked_mean(((q - target.unsqueeze(-1)) ** 2).sum(-1), mask)
 
-        new_action, log_prob = self.actor.sample(feature)
+        new_action, log_prob = self.actor.sample(actor_feature)
         frozen_q = {k: v.detach() for k, v in self.qvalue.named_parameters()}
-        q_new = functional_call(self.qvalue, frozen_q, (feature, new_action)).min(-1).values
+        q_new = functional_call(self.qvalue, frozen_q, (actor_feature, new_action)).min(-1).values
         loss_actor = masked_mean(alpha * log_prob - q_new, mask)
 
         v_target = (q_new - alpha * log_prob).detach()
-        loss_value = 0.5 * masked_mean((self.value(feature).squeeze(-1) - v_target) ** 2, mask)
+        loss_value = 0.5 * masked_mean((self.value(actor_feature).squeeze(-1) - v_target) ** 2,
+                                       mask)
         loss_alpha = -masked_mean(self.log_alpha * (log_prob.detach() + self.target_entropy),
                                   mask)
         return TensorDict({
@@ -91,7 +96,11 @@ class JointWorldModelSACLoss(nn.Module):
 
     - ``rl_latent="acting"``: the RL state is ``s_t = LSTM(z_t, h_{t-1})`` with the latent
       ``z_t`` the acting policy actually used (stored under ``z_key``), instead of a fresh prior
-      sample unrelated to the stored action.
+      sample unrelated to the stored action. No RL gradient then reaches the prior: the habit's
+      latent distribution learns from the KL alone.
+    - ``rl_latent="hybrid"``: the Q loss on the acting state (the latent of the stored action),
+      the actor, value and temperature losses on a fresh reparameterised prior sample, as in
+      ``"prior"``, so the RL gradient still shapes the prior.
     - ``consistency_weight > 0``: adds ``loss_consistency``, the squared error (in units of the
       action bound) between the actor's deterministic action on the posterior branch
       ``LSTM(z^q_t, h_{t-1})``, with ``z^q_t ~ q(. | h_{t-1}, x_{t+1})``, and the action
@@ -109,8 +118,9 @@ class JointWorldModelSACLoss(nn.Module):
                  rl_latent: str = "prior", consistency_weight: float = 0.0,
                  score_last_next: bool = False, z_key="z"):
         super().__init__()
-        if rl_latent not in ("prior", "acting"):
-            raise ValueError(f"rl_latent must be 'prior' or 'acting', got {rl_latent!r}")
+        if rl_latent not in ("prior", "acting", "hybrid"):
+            raise ValueError(f"rl_latent must be 'prior', 'acting' or 'hybrid', got "
+                             f"{rl_latent!r}")
         if not (consistency_weight >= 0 and math.isfinite(consistency_weight)):
             raise ValueError(f"consistency_weight must be finite and >= 0, got "
                              f"{consistency_weight}")
@@ -162,12 +172,16 @@ class JointWorldModelSACLoss(nn.Module):
         out = self.free_energy(tensordict)
         bh, bc = tensordict.get("belief_h"), tensordict.get("belief_c")
         wm = self.world_model
-        if self.rl_latent == "acting":
+        actor_feature = None
+        if self.rl_latent in ("acting", "hybrid"):
             z = tensordict.get(self.z_key, None)
             if z is None:
-                raise KeyError(f"rl_latent='acting' needs the acting latent {self.z_key!r} in "
-                               "the replayed batch (keep it in the replay keys)")
+                raise KeyError(f"rl_latent={self.rl_latent!r} needs the acting latent "
+                               f"{self.z_key!r} in the replayed batch (keep it in the replay "
+                               "keys)")
             feature = wm.rnn(z, bh, bc)[0]
+            if self.rl_latent == "hybrid":
+                actor_feature = self.rl_features(bh, bc)
         else:
             feature = self.rl_features(bh, bc)
         mask = tensordict.get(mask_key, None)
@@ -191,7 +205,7 @@ class JointWorldModelSACLoss(nn.Module):
         reward = tensordict.get(("next", reward_key)).squeeze(-1)
         terminated = tensordict.get(("next", term_key)).squeeze(-1)
         sac = self.sac(feature, tensordict.get(action_key), reward, next_feature, terminated,
-                       mask)
+                       mask, actor_feature=actor_feature)
         if self.rl_weight != 1.0:
             for k in ("loss_qvalue", "loss_actor", "loss_value"):
                 sac[k] = sac[k] * self.rl_weight

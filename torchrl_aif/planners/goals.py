@@ -74,5 +74,12 @@ def goal_from_replay(
     if found.numel() == 0:
         raise LookupError(f"no stored frame reached goal {goal_index} ({goal_index_key!r} == "
                           f"{goal_index} with {terminated_key!r} true)")
-    return frames.get(("next", observation_key) if isinstance(observation_key, str)
-                      else ("next", *observation_key))[found[0, 0]]
+    next_key = (("next", observation_key) if isinstance(observation_key, str)
+                else ("next", *observation_key))
+    if next_key not in frames.keys(include_nested=True) and hasattr(
+            replay_buffer_or_storage, "next_observations"):  # stored once (SequenceReplayBuffer)
+        ok, value = replay_buffer_or_storage.next_observations(found[:, 0])
+        if ok.any():
+            return value[0]
+        raise LookupError(f"goal {goal_index}: the next observations of its frames are gone")
+    return frames.get(next_key)[found[0, 0]]

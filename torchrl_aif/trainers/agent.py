@@ -113,12 +113,12 @@ class JointUpdater:
     def state_dict(self):
         return {"optimizer": self.optimizer.state_dict(),
                 "alpha_optimizer": self.alpha_optimizer.state_dict(), "updates": self.updates,
-                "burn_in": {"stored_state_rows": self.burn_in.stored_state_rows,
+                "burn_in": {"dropped_rows": self.burn_in.dropped_rows,
                             "burned_rows": self.burn_in.burned_rows}}
 
     def load_state_dict(self, state):
         self.optimizer.load_state_dict(state["optimizer"])
         self.alpha_optimizer.load_state_dict(state["alpha_optimizer"])
         self.updates = state["updates"]
-        self.burn_in.stored_state_rows = state["burn_in"]["stored_state_rows"]
         self.burn_in.burned_rows = state["burn_in"]["burned_rows"]
+        self.burn_in.dropped_rows = state["burn_in"].get("dropped_rows", 0)

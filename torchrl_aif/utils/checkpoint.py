@@ -61,6 +61,10 @@ def save_replay(replay_buffer, path: str | Path, traj_key=("collector", "traj_id
         data.memmap(path / "storage", copy_existing=True)
         if traj_key in data.keys(include_nested=True):
             meta["trajectories"] = int(torch.unique(data.get(traj_key)).numel())
+    if hasattr(replay_buffer, "final_observations"):  # episodes' last next observations
+        final = replay_buffer.final_observations()
+        torch.save(final, path / "final_observations.pt")
+        meta["final_observations"] = len(final["index"])
     (path / "meta.json").write_text(json.dumps(meta))
     return meta
 
@@ -80,6 +84,12 @@ def load_replay(replay_buffer, path: str | Path) -> dict:
                                   f"{meta['frames']}")
         replay_buffer.extend(data)
         replay_buffer._writer.load_state_dict(meta["writer"])
+    if "final_observations" in meta:
+        final = torch.load(path / "final_observations.pt", weights_only=True)
+        if len(final["index"]) != meta["final_observations"]:
+            raise CheckpointError(f"{path}: {len(final['index'])} final observations stored, "
+                                  f"the meta says {meta['final_observations']}")
+        replay_buffer.load_final_observations(final)
     return meta
 
 
