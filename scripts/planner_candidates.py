@@ -23,13 +23,6 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "recipes"))
 
 from maze_goal_directed import PlannerConfig, load_run, make_planner  # noqa: E402
 
-from torchrl_aif.modules.world_model import observation_to_float  # noqa: E402
-from torchrl_aif.planners.objective import (  # noqa: E402
-    expected_steps,
-    plan_free_energy,
-    plan_targets,
-)
-
 
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
@@ -49,7 +42,7 @@ def main(argv=None):
     planner = make_planner(world_model, PlannerConfig(
         iterations=args.iterations, lr=args.lr, prior_init_fraction=args.prior_init_fraction,
         goal_weight=args.goal_weight))
-    posterior, prior = list(agent.policy(planner).module)[:2]
+    habit = agent.policy().module[0]  # steps 1-2 of the habitual policy (HabitualLatent)
     print(f"{args.run} ({frames} frames), {args.iterations} iterations, lr {args.lr}, "
           f"goal weight {args.goal_weight}")
     env.set_seed(args.seed)
@@ -60,28 +53,20 @@ def main(argv=None):
             if int(td["goal_index"]) != args.goal:
                 continue
             shown += 1
-            td = prior(posterior(td))  # the habitual z_t and the belief h_{t-1}
+            torch.manual_seed(args.seed)
+            plans = planner.candidates(td)  # [K] candidate plans from the episode's start
+            td = habit(td.clone())  # the habitual z_t and the belief h_{t-1}
             habitual, _ = world_model.rnn(td["z"][None], td["belief_h"][None],
                                           td["belief_c"][None])
-            h = torch.zeros(1, world_model.hidden_size)  # h_{t-2} at an episode start
-            targets = plan_targets(observation_to_float(td["observation"])[None],
-                                   observation_to_float(td["goal_observation"])[None],
-                                   planner.horizon)
-            torch.manual_seed(args.seed)
-            z, scale, logits, _ = planner._candidates(h, h.clone(), targets,
-                                                      torch.ones(1, dtype=torch.bool))
-            fe = plan_free_energy(world_model, h, h.clone(), targets, z, scale, logits,
-                                  return_details=True, goal_weight=args.goal_weight)
-            feature, _ = world_model.rnn(z[0, :, 1], fe.belief[0][0], fe.belief[1][0])
-            action = 2 * torch.tanh(actor(feature)[0])
-            steps = expected_steps(fe.goal_weights)[0]
+            action = 2 * torch.tanh(actor(plans["feature"])[0])
             hab = (2 * torch.tanh(actor(habitual)[0])).reshape(-1).tolist()
             print(f"start {[round(v, 2) for v in td['position'].tolist()]}, goal "
                   f"{args.goal}; habitual first action ({hab[0]:+.2f}, {hab[1]:+.2f})")
-            for k in fe.total[0].argsort().tolist():
-                print(f"  F {fe.total[0, k]:8.1f}  goal NLL {fe.goal_nll[0, k]:8.1f}  "
-                      f"KL {fe.kl[0, k]:6.1f}  l {steps[k]:.2f}  first action "
-                      f"({action[k, 0]:+.2f}, {action[k, 1]:+.2f})")
+            for k in plans["free_energy"].argsort().tolist():
+                print(f"  F {plans['free_energy'][k]:8.1f}  goal NLL {plans['goal_nll'][k]:8.1f}"
+                      f"  KL {plans['kl'][k]:6.1f}  l {plans['expected_steps'][k]:.2f}  first "
+                      f"action ({action[k, 0]:+.2f}, {action[k, 1]:+.2f})"
+                      + ("  <- chosen" if plans["chosen"][k] else ""))
     env.close()
 
 

@@ -506,3 +506,15 @@ def test_a_wall_gap_is_refused_and_an_enclosed_custom_layout_keeps_the_robot_ins
     env.close()
     x, y = info["position"]
     assert -8.0 <= x <= 8.0 and -8.0 <= y <= 7.0
+
+
+def test_only_building_a_maze_env_loads_pybullet():
+    import subprocess
+    import sys
+
+    code = ("import sys, torchrl_aif, torchrl_aif.planners, torchrl_aif.evaluation, "
+            "torchrl_aif.envs.point_mass, torchrl_aif.trainers; "
+            "print('pybullet' in sys.modules)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         check=True)
+    assert out.stdout.strip() == "False"

@@ -519,3 +519,18 @@ def test_a_non_finite_or_zero_learning_rate_is_refused(lr):
     wm = VariationalRNN.for_vectors(3, z_dim=2, hidden_size=8)
     with pytest.raises(ValueError, match="lr"):
         ActiveInferencePlanner(wm, goal=torch.zeros(3), lr=lr)
+
+
+def test_candidates_lists_every_plan_and_marks_the_one_forward_chooses():
+    model = _vector_model()
+    planner = ActiveInferencePlanner(model, horizon=3, num_candidates=5, iterations=4, lr=0.05)
+    td = _td(model, batch=(2,))
+    torch.manual_seed(0)
+    plans = planner.candidates(td.clone())
+    torch.manual_seed(0)
+    out = planner(td.clone())
+    assert plans.batch_size == (2, 5) and plans["z"].shape == (2, 5, 4, 2)
+    assert plans["chosen"].sum(-1).tolist() == [1, 1]
+    torch.testing.assert_close(plans["z"][plans["chosen"]][:, 1], out["z"])  # z_t of the pick
+    torch.testing.assert_close(plans["free_energy"][plans["chosen"]], out["plan_free_energy"])
+    assert "z" not in td.keys() or not torch.equal(td["z"], out["z"])  # nothing written to td

@@ -80,9 +80,22 @@ import weakref
 
 import gymnasium as gym
 import numpy as np
-import pybullet as p
 
 from torchrl_aif.envs.layout import MazeLayout
+
+
+class _PyBullet:
+    """PyBullet, imported at the first use (building a ``MazeEnv``), so that importing the
+    package, its planners or its other envs does not load the physics engine."""
+
+    def __getattr__(self, name):
+        import pybullet
+
+        globals()["p"] = pybullet
+        return getattr(pybullet, name)
+
+
+p = _PyBullet()
 
 __all__ = ["MazeEnv"]
 

@@ -7,8 +7,9 @@ method. Either sits in the acting policy in place of the posterior and prior ste
 :class:`ActiveInferenceTransform`, in the env, before the unchanged habitual policy.
 """
 
-from torchrl_aif.planners.active_inference import ActiveInferencePlanner, LatentPlannerBase
+from torchrl_aif.planners.active_inference import ActiveInferencePlanner
 from torchrl_aif.planners.cem import CEMLatentPlanner
+from torchrl_aif.planners.common import LatentPlannerBase
 from torchrl_aif.planners.goals import goal_from_replay
 from torchrl_aif.planners.objective import (
     PlanFreeEnergy,

@@ -1,221 +1,27 @@
 """Goal-directed planning by active inference: error regression on the latents (Sect. 2.4).
 
-:class:`LatentPlannerBase` holds what every latent planner shares: reading the carried state,
-the observation and the goal from the tensordict, choosing among candidate plans with
-:func:`~torchrl_aif.planners.objective.select_plan`, and writing ``z_t``, the refreshed belief
-``h_{t-1}`` and diagnostics back. :class:`ActiveInferencePlanner` finds its candidates the
-paper's way: gradient descent (RMSProp) on ``A^mu``, ``A^sigma``, ``A^c`` (appendix A.2.3).
+:class:`ActiveInferencePlanner` finds its candidate plans the paper's way: gradient descent
+(RMSProp) on ``A^mu``, ``A^sigma``, ``A^c`` (appendix A.2.3); the tensordict plumbing it shares
+with the other planners is :class:`~torchrl_aif.planners.common.LatentPlannerBase`.
 """
 
 from __future__ import annotations
 
 import math
-import sys
 import warnings
-from collections.abc import Sequence
 
 import torch
 import torch.nn.functional as F
-from tensordict import TensorDictBase
-from tensordict.nn import TensorDictModuleBase
-from tensordict.utils import NestedKey
 from torch import nn
 from torch.profiler import record_function
 
-from torchrl_aif.modules.world_model import VariationalRNN, observation_to_float
+from torchrl_aif.modules.world_model import VariationalRNN
+from torchrl_aif.planners.common import LatentPlannerBase
 from torchrl_aif.planners.objective import (
-    PlanFreeEnergy,
-    expected_steps,
     plan_free_energy,
-    plan_targets,
-    select_plan,
 )
 
-__all__ = ["ActiveInferencePlanner", "LatentPlannerBase"]
-
-
-def _refuse_callable_transform(planner, depth: int = 8) -> None:
-    """Fail where ``env.append_transform(planner)`` wrapped the bare planner in TorchRL's
-    callable transform: it would plan on every step and the policy would then act from its
-    own prior, a silent no-op."""
-    frame = sys._getframe(2)
-    for _ in range(depth):
-        if frame is None:
-            return
-        if type(frame.f_locals.get("self")).__name__ == "_CallableTransform":
-            raise TypeError(
-                f"{type(planner).__name__} was appended to an env as a bare callable; the "
-                "policy would ignore its plans. Append ActiveInferenceTransform(planner) "
-                "(torchrl_aif.planners) instead, or give the planner to "
-                "make_acting_policy(..., planner=planner)")
-        frame = frame.f_back
-
-
-class LatentPlannerBase(TensorDictModuleBase):
-    """Tensordict plumbing shared by the latent planners; subclasses implement
-    :meth:`_candidates`.
-
-    One call at env step ``t`` (``docs/design.md``, "The acting policy") reads the carried state
-    ``h_{t-2}`` (zeroed where ``is_init``), the observation ``x_t`` and the goal observation,
-    and writes ``z_t`` and the belief ``h_{t-1}`` of the chosen plan. Works on a tensordict of
-    any batch shape (``[]`` for one env, ``[E]`` for a batch of envs, each with its own goal).
-    See :class:`ActiveInferencePlanner` for the arguments.
-    """
-
-    def __init__(
-        self,
-        world_model: VariationalRNN,
-        horizon: int = 8,
-        keep_fraction: float = 0.5,
-        goal_weight: float = 1.0,
-        goal: torch.Tensor | None = None,
-        observation_key: NestedKey = "observation",
-        goal_key: NestedKey | None = "goal_observation",
-        state_keys: Sequence[NestedKey] = ("h", "c"),
-        belief_keys: Sequence[NestedKey] = ("belief_h", "belief_c"),
-        z_key: NestedKey = "z",
-        is_init_key: NestedKey = "is_init",
-        free_energy_key: NestedKey = "plan_free_energy",
-        goal_nll_key: NestedKey = "plan_goal_nll",
-        goal_weights_key: NestedKey = "plan_goal_weights",
-        expected_steps_key: NestedKey = "plan_expected_steps",
-        predictions_key: NestedKey = "plan_predictions",
-        iterations_key: NestedKey = "plan_iterations",
-        write_predictions: bool = True,
-        max_decoder_rows: int | None = 512,
-    ):
-        super().__init__()
-        if int(horizon) != horizon or horizon < 1:
-            raise ValueError(f"horizon must be an integer >= 1, got {horizon}")
-        if not 0.0 < keep_fraction <= 1.0:
-            raise ValueError(f"keep_fraction must lie in (0, 1], got {keep_fraction}")
-        if not (math.isfinite(goal_weight) and goal_weight > 0):
-            raise ValueError(f"goal_weight must be a finite number > 0, got {goal_weight}")
-        if goal is None and goal_key is None:
-            raise ValueError("give either a goal_key to read the goal from or a fixed goal")
-        self.world_model = world_model
-        self.horizon = int(horizon)
-        self.keep_fraction = float(keep_fraction)
-        self.goal_weight = float(goal_weight)
-        self.obs_shape = tuple(world_model.obs_shape)
-        if goal is not None:
-            goal = torch.as_tensor(goal)  # [*obs] or [*batch, *obs]; checked again per call
-            self._check_goal(goal, None, tuple(goal.shape[: goal.ndim - len(self.obs_shape)]))
-        self.register_buffer("goal", goal)
-        self.observation_key, self.goal_key = observation_key, goal_key
-        self.state_keys, self.belief_keys = tuple(state_keys), tuple(belief_keys)
-        self.z_key, self.is_init_key = z_key, is_init_key
-        self.free_energy_key, self.goal_nll_key = free_energy_key, goal_nll_key
-        self.goal_weights_key, self.expected_steps_key = goal_weights_key, expected_steps_key
-        self.predictions_key, self.iterations_key = predictions_key, iterations_key
-        self.write_predictions = bool(write_predictions)
-        if max_decoder_rows is not None and max_decoder_rows < 1:
-            raise ValueError(f"max_decoder_rows must be >= 1 or None, got {max_decoder_rows}")
-        self.max_decoder_rows = max_decoder_rows
-        self.in_keys = [observation_key, *self.state_keys, is_init_key]
-        if goal is None:
-            self.in_keys.append(goal_key)
-        self.out_keys = [z_key, *self.belief_keys, free_energy_key, goal_nll_key,
-                         goal_weights_key, expected_steps_key, iterations_key]
-        if self.write_predictions:
-            self.out_keys.append(predictions_key)
-
-    # --- inputs ---------------------------------------------------------------------------
-    def _check_goal(self, goal, observation, batch_shape):
-        if not isinstance(goal, torch.Tensor):
-            raise ValueError(f"the goal must be a tensor of shape {self.obs_shape}, got "
-                             f"{type(goal).__name__}")
-        if torch.is_floating_point(goal) and not torch.isfinite(goal).all():
-            fixed = self._buffers.get("goal") is not None or "goal" not in self._buffers
-            where = "the fixed goal=" if fixed else f"key {self.goal_key!r}"
-            raise ValueError(f"the goal observation ({where}) holds NaN or inf values; give a "
-                             "finite observation")
-        allowed = ((*batch_shape, *self.obs_shape), self.obs_shape)
-        if tuple(goal.shape) not in allowed:
-            shapes = " or ".join(str(s) for s in dict.fromkeys(allowed))
-            raise ValueError(f"the goal observation must have shape {shapes}, got "
-                             f"{tuple(goal.shape)}")
-        obs_dtype = None if observation is None else observation.dtype
-        if not (torch.is_floating_point(goal) or goal.dtype == torch.uint8
-                and obs_dtype in (None, torch.uint8)):
-            expected = ("uint8 (like the observation) or a floating dtype"
-                        if obs_dtype in (None, torch.uint8) else
-                        f"a floating dtype (the observation is {obs_dtype})")
-            raise ValueError(f"the goal observation must have dtype {expected}, got "
-                             f"{goal.dtype}")
-
-    def _read_goal(self, tensordict, observation):
-        batch_shape = tuple(tensordict.batch_size)
-        if self.goal is not None:
-            goal = self.goal
-        else:
-            goal = tensordict.get(self.goal_key, None)
-            if goal is None:
-                raise KeyError(
-                    f"{type(self).__name__} reads the goal observation from key "
-                    f"{self.goal_key!r}, which the tensordict lacks (have the env or a "
-                    f"transform write it, or pass a fixed goal=)")
-        self._check_goal(goal, observation, batch_shape)
-        goal = observation_to_float(goal)
-        return goal.expand(*batch_shape, *self.obs_shape)
-
-    # --- the planning call ----------------------------------------------------------------
-    def _candidates(self, h, c, targets, is_init):
-        """Return ``(z [E, K, N+1, z_dim], scale or None, goal_logits [E, K, N], iterations)``."""
-        raise NotImplementedError
-
-    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
-        _refuse_callable_transform(self)
-        batch_shape = tuple(tensordict.batch_size)
-        n_env = math.prod(batch_shape)
-        observation = tensordict.get(self.observation_key, None)
-        if observation is None:
-            raise KeyError(f"{type(self).__name__} reads the observation from key "
-                           f"{self.observation_key!r}, which the tensordict lacks (pass "
-                           f"observation_key= the env's observation key)")
-        if tuple(observation.shape) != (*batch_shape, *self.obs_shape):
-            raise ValueError(f"the observation must have shape {(*batch_shape, *self.obs_shape)}"
-                             f", got {tuple(observation.shape)}")
-        goal = self._read_goal(tensordict, observation)
-        dtype = next(self.world_model.parameters()).dtype  # plan in the model's precision
-        h = tensordict.get(self.state_keys[0]).reshape(n_env, -1).to(dtype)
-        c = tensordict.get(self.state_keys[1]).reshape(n_env, -1).to(dtype)
-        is_init = tensordict.get(self.is_init_key, None)
-        is_init = (torch.zeros(n_env, dtype=torch.bool, device=h.device) if is_init is None
-                   else is_init.reshape(n_env, -1).any(-1))
-        keep = (~is_init).unsqueeze(-1).to(h.dtype)  # the carried state restarts each episode
-        h, c = (h * keep).detach(), (c * keep).detach()
-        targets = plan_targets(
-            observation_to_float(observation).reshape(n_env, *self.obs_shape).to(dtype),
-            goal.reshape(n_env, *self.obs_shape).to(dtype), self.horizon)
-        z, scale, goal_logits, iterations = self._candidates(h, c, targets, is_init)
-        with torch.no_grad():
-            fe = plan_free_energy(self.world_model, h, c, targets, z, scale, goal_logits,
-                                  return_details=True, max_rows=self.max_decoder_rows,
-                                  goal_weight=self.goal_weight)
-            index = select_plan(fe.total, fe.goal_weights, self.keep_fraction)
-            self._write(tensordict, batch_shape, z, fe, index, iterations)
-        return tensordict
-
-    def _write(self, tensordict, batch_shape, z, fe: PlanFreeEnergy, index, iterations):
-        def pick(x):  # the chosen candidate of each env, reshaped to the tensordict's batch
-            idx = index.view(-1, 1, *([1] * (x.ndim - 2))).expand(-1, 1, *x.shape[2:])
-            return x.gather(1, idx).squeeze(1).reshape(batch_shape + tuple(x.shape[2:]))
-
-        tensordict.set(self.z_key, pick(z[:, :, 1]))  # z_t = tanh(A^mu_0)
-        tensordict.set(self.belief_keys[0], pick(fe.belief[0]))
-        tensordict.set(self.belief_keys[1], pick(fe.belief[1]))
-        tensordict.set(self.free_energy_key, pick(fe.total))
-        tensordict.set(self.goal_nll_key, pick(fe.goal_nll))
-        weights = pick(fe.goal_weights)
-        tensordict.set(self.goal_weights_key, weights)
-        tensordict.set(self.expected_steps_key, expected_steps(weights))
-        tensordict.set(self.iterations_key,
-                       torch.full(batch_shape, int(iterations), dtype=torch.int64,
-                                  device=z.device))
-        if self.write_predictions:
-            tensordict.set(self.predictions_key,
-                           self.world_model.decoder.mean(pick(fe.decoder_params)))
+__all__ = ["ActiveInferencePlanner", "LatentPlannerBase"]  # the base re-exported from common
 
 
 class _PlanObjective(nn.Module):

@@ -5,7 +5,7 @@ from __future__ import annotations
 import torch
 
 from torchrl_aif.modules.world_model import VariationalRNN
-from torchrl_aif.planners.active_inference import LatentPlannerBase
+from torchrl_aif.planners.common import LatentPlannerBase
 from torchrl_aif.planners.objective import plan_free_energy
 
 __all__ = ["CEMLatentPlanner"]

@@ -17,7 +17,7 @@ from tensordict import TensorDictBase
 from torchrl.data import Binary, Composite, Unbounded
 from torchrl.envs import Transform
 
-from torchrl_aif.planners.active_inference import LatentPlannerBase
+from torchrl_aif.planners.common import LatentPlannerBase
 
 __all__ = ["ActiveInferenceTransform"]
 
