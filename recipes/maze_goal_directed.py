@@ -113,7 +113,7 @@ def run_layout(run_dir: Path, train_cfg) -> MazeLayout:
 def load_run(run_dir: Path):
     train_cfg = config_from_dict(TrainConfig, json.loads((run_dir / "config.json").read_text()))
     env = make_eval_env(train_cfg, run_layout(run_dir, train_cfg))
-    agent = make_agent(train_cfg, env.observation_spec["observation"].shape)
+    agent = make_agent(train_cfg, env)
     state = CheckpointManager(run_dir).load()
     agent.load_state_dict(state["agent"])
     agent.eval()
@@ -131,7 +131,7 @@ def load_agent_file(path: Path):
         layout = (MazeLayout.from_dict(state_layout) if state_layout else
                   MazeLayout.load("paper", holder["cfg"].max_steps))
         holder["env"] = make_eval_env(holder["cfg"], layout)
-        return make_agent(holder["cfg"], holder["env"].observation_spec["observation"].shape)
+        return make_agent(holder["cfg"], holder["env"])
 
     agent, _, card = load_released_agent(path, build)
     return holder["cfg"], agent, holder["env"], card.get("frames")
@@ -174,7 +174,8 @@ def resume_progress(path: Path, settings: dict, overwrite: bool):
 
 def make_eval_env(train_cfg, layout: MazeLayout):
     env = make_maze_env(layout=layout, goal_observation=True)
-    env.append_transform(make_state_primer(train_cfg.model.hidden_size, 2))
+    env.append_transform(make_state_primer(train_cfg.model.hidden_size,
+                                           env.action_spec.shape[-1]))
     return env
 
 

@@ -226,11 +226,15 @@ def make_env(cfg: Config, seed: int, layout: MazeLayout):
     return env
 
 
-def make_agent(cfg: Config, obs_shape) -> HabitualAgent:
+def make_agent(cfg: Config, env) -> HabitualAgent:
+    """World model and SAC heads for ``env``'s observation and action specs."""
     m, o = cfg.model, cfg.optim
+    obs_shape = env.observation_spec["observation"].shape
+    action = env.action_spec
     world_model = VariationalRNN.for_pixels(obs_shape, z_dim=m.z_dim, hidden_size=m.hidden_size,
                                             embed_size=m.embed_size, mlp_size=m.mlp_size)
-    return HabitualAgent(world_model, action_dim=2, action_high=2.0, gamma=o.gamma,
+    return HabitualAgent(world_model, action_dim=action.shape[-1],
+                         action_high=float(action.space.high.max()), gamma=o.gamma,
                          hidden=m.sac_hidden, ou_theta=cfg.collector.ou_theta,
                          kl_weight=m.kl_weight, tau=o.tau, init_alpha=o.init_alpha,
                          rl_latent=m.rl_latent, consistency_weight=m.consistency_weight,
@@ -306,7 +310,7 @@ def run(cfg: Config, run_dir: Path) -> dict:
     logger = make_logger(cfg, run_dir)
     layout = load_layout(cfg)
     eval_env = make_env(cfg, cfg.eval.seed, layout)
-    agent = make_agent(cfg, eval_env.observation_spec["observation"].shape)
+    agent = make_agent(cfg, eval_env)
     policy = agent.policy()
     eval_env.append_transform(policy.make_tensordict_primer())
     if not cfg.resume:

@@ -9,6 +9,7 @@ import pytest
 import torch
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
+from torchrl_aif.envs import make_maze_env
 from torchrl_aif.trainers import load_released_agent, release_agent
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -34,7 +35,8 @@ CARD = {"seed": 3, "frames": 123, "command": "python recipes/maze_sac_vrnn.py se
 def test_release_round_trip_gives_the_same_actions_and_rejects_a_changed_file(tmp_path):
     cfg = _small_config()
     torch.manual_seed(0)
-    agent = make_agent(cfg, (16, 16, 16))
+    env = make_maze_env()
+    agent = make_agent(cfg, env)
     with torch.no_grad():
         agent.actor.net[-1].weight.normal_()
     path = release_agent(agent, config_to_dict(cfg), tmp_path / "a.pt", CARD)
@@ -45,7 +47,7 @@ def test_release_round_trip_gives_the_same_actions_and_rejects_a_changed_file(tm
 
     def build(config, layout):
         seen["config"], seen["layout"] = config, layout
-        return make_agent(cfg, (16, 16, 16))
+        return make_agent(cfg, env)
 
     loaded, config, _ = load_released_agent(path, build)
     assert seen["config"] == config == config_to_dict(cfg) and seen["layout"] is None
@@ -55,6 +57,7 @@ def test_release_round_trip_gives_the_same_actions_and_rejects_a_changed_file(tm
     path.write_bytes(path.read_bytes() + b"x")
     with pytest.raises(ValueError, match="does not match its card"):
         load_released_agent(path, lambda c, layout: agent)
+    env.close()
 
 
 def test_the_results_agents_are_committed():
