@@ -469,6 +469,21 @@ def test_goal_from_replay_returns_the_next_observation_of_a_goal_reaching_frame(
     assert goal_from_replay(nested, 1).tolist() == [13.0]
 
 
+def test_goal_from_replay_reads_terminal_frames_of_the_sequence_buffer():
+    from torchrl_aif.data import make_sequence_replay_buffer
+    from torchrl_aif.planners import goal_from_replay
+
+    frames = _frames()
+    frames["next", "done"] = torch.tensor([[False], [True], [False], [True]])
+    frames["step_count"] = torch.tensor([[0], [1], [0], [1]])
+    frames["collector", "traj_ids"] = torch.tensor([0, 0, 1, 1])
+    buffer = make_sequence_replay_buffer(10, num_slices=1, slice_len=2)
+    buffer.extend(frames)
+    assert ("next", "observation") not in buffer.storage[:].keys(True)
+    assert goal_from_replay(buffer, 0).tolist() == [11.0]
+    assert goal_from_replay(buffer, 1).tolist() == [13.0]
+
+
 def test_goal_from_replay_raises_lookup_error_when_the_goal_was_never_reached():
     from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 
