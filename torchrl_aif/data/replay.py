@@ -14,8 +14,6 @@ from torchrl.data import LazyMemmapStorage, LazyTensorStorage, SliceSampler, Ten
 
 from torchrl_aif.modules.world_model import VariationalRNN
 
-_NEXT_OBS = ("next", "observation")
-
 __all__ = ["BurnIn", "REPLAY_KEYS", "SequenceReplayBuffer", "make_sequence_replay_buffer",
            "replay_capacity"]
 
