@@ -51,7 +51,6 @@ from torch.utils.flop_counter import FlopCounterMode
 
 from torchrl_aif.modules import VariationalRNN, gaussian_kl
 from torchrl_aif.planners import ActiveInferencePlanner
-from torchrl_aif.planners.active_inference import _functional_objective
 from torchrl_aif.utils import CheckpointManager
 
 
@@ -151,8 +150,8 @@ def run_naive(world_model, planner, td, seed, iterations):
     """The baseline from the planner's own initial draws (same seed, same order)."""
     dtype = next(world_model.parameters()).dtype
     torch.manual_seed(seed)
-    theta = planner._random_plan((td.batch_size[0], planner.num_candidates), "cpu", dtype)
-    a_mu, a_sigma, a_c = planner.objective.split(theta)
+    theta = planner.random_plan((td.batch_size[0], planner.num_candidates), "cpu", dtype)
+    a_mu, a_sigma, a_c = planner.split_plan(theta)
     obs = td["observation"].to(dtype) / 255
     goal = td["goal_observation"].to(dtype) / 255
     return naive_plan(world_model, td["h"].to(dtype), td["c"].to(dtype), obs, goal, a_mu,
@@ -183,17 +182,13 @@ def matmul_peak(n=2048, repeats=10):
 def iteration_flops(planner, td):
     """FLOPs of one iteration: the free energy of all candidates and its gradient."""
     n_env = td.batch_size[0]
-    theta = planner._random_plan((n_env, planner.num_candidates), "cpu", torch.float32)
+    theta = planner.random_plan((n_env, planner.num_candidates), "cpu", torch.float32)
     theta.requires_grad_(True)
     obs = td["observation"].float() / 255
     goal = td["goal_observation"].float() / 255
-    from torchrl_aif.planners import plan_targets
-
-    targets = plan_targets(obs, goal, planner.horizon)
-    params = planner._frozen_params()
+    targets = planner.free_energy.targets(obs, goal)
     with FlopCounterMode(display=False) as counter, torch.enable_grad():
-        fe = _functional_objective(planner.objective, params, theta, td["h"], td["c"], targets,
-                                   planner.goal_weight)
+        fe = planner.plan_objective(theta, td["h"], td["c"], targets)
         fe.sum().backward()  # reaches the plan only: the objective's weights are detached
     return counter.get_total_flops()
 

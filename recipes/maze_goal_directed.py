@@ -24,11 +24,9 @@ from __future__ import annotations
 import dataclasses
 import json
 import os
-import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Literal
 
 import matplotlib
 
@@ -37,11 +35,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import torch  # noqa: E402
 from torchrl.envs.utils import ExplorationType, set_exploration_type  # noqa: E402
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from maze_sac_vrnn import Config as TrainConfig  # noqa: E402
-from maze_sac_vrnn import make_agent  # noqa: E402
-
-from torchrl_aif.envs import MazeLayout, make_maze_env  # noqa: E402
+from torchrl_aif.envs import MazeLayout  # noqa: E402
 from torchrl_aif.envs.torchrl_env import unwrap_maze  # noqa: E402
 from torchrl_aif.evaluation import (  # noqa: E402
     episode_record,
@@ -50,29 +44,11 @@ from torchrl_aif.evaluation import (  # noqa: E402
     records_from_json,
     records_to_json,
 )
-from torchrl_aif.evaluation.plots import plot_trajectories  # noqa: E402
-from torchrl_aif.modules import make_state_primer  # noqa: E402
-from torchrl_aif.planners import ActiveInferencePlanner, CEMLatentPlanner  # noqa: E402
-from torchrl_aif.utils import CheckpointManager, apply_overrides, config_from_dict  # noqa: E402
+from torchrl_aif.evaluation.plots import plot_trajectories, save_figure  # noqa: E402
+from torchrl_aif.planners.config import PlannerConfig, make_planner  # noqa: E402
+from torchrl_aif.trainers.maze import load_agent_file, load_run  # noqa: E402
+from torchrl_aif.utils import apply_overrides  # noqa: E402
 from torchrl_aif.utils.config import ConfigError, run_cli  # noqa: E402
-
-
-@dataclass(frozen=True)
-class PlannerConfig:
-    mode: Literal["gradient", "cem"] = "gradient"
-    iterations: int = 1000  # the paper's; CEM: generations
-    num_candidates: int = 16  # the paper's; CEM: population
-    horizon: int = 8
-    lr: float = 0.005
-    decay: float = 0.9
-    warm_start: bool = False
-    early_stop: bool = False
-    early_stop_window: int = 50
-    early_stop_rtol: float = 1e-3
-    prior_init_fraction: float = 0.0  # share of candidates started at the habitual plan
-    goal_weight: float = 1.0  # beta on the goal term of F; 1 is Eq. (6)
-    num_elites: int = 32  # CEM only
-    compile: bool = False
 
 
 @dataclass(frozen=True)
@@ -87,54 +63,6 @@ class Config:
     overwrite: bool = False  # discard an interrupted evaluation with other settings in out_dir
     num_threads: int = 1
     planner: PlannerConfig = field(default_factory=PlannerConfig)
-
-
-def make_planner(world_model, p: PlannerConfig):
-    if p.mode == "cem":
-        return CEMLatentPlanner(world_model, horizon=p.horizon, population=p.num_candidates,
-                                num_elites=p.num_elites, generations=p.iterations,
-                                goal_weight=p.goal_weight)
-    return ActiveInferencePlanner(world_model, horizon=p.horizon,
-                                  num_candidates=p.num_candidates, iterations=p.iterations,
-                                  lr=p.lr, decay=p.decay, warm_start=p.warm_start,
-                                  early_stop=p.early_stop, early_stop_window=p.early_stop_window,
-                                  early_stop_rtol=p.early_stop_rtol,
-                                  prior_init_fraction=p.prior_init_fraction,
-                                  goal_weight=p.goal_weight, compile=p.compile)
-
-
-def run_layout(run_dir: Path, train_cfg) -> MazeLayout:
-    """The layout a run was trained in: its ``layout.json`` (runs before it: the paper's)."""
-    if (run_dir / "layout.json").exists():
-        return MazeLayout.from_json(run_dir / "layout.json")
-    return MazeLayout.load("paper", train_cfg.max_steps)
-
-
-def load_run(run_dir: Path):
-    train_cfg = config_from_dict(TrainConfig, json.loads((run_dir / "config.json").read_text()))
-    env = make_eval_env(train_cfg, run_layout(run_dir, train_cfg))
-    agent = make_agent(train_cfg, env)
-    state = CheckpointManager(run_dir).load()
-    agent.load_state_dict(state["agent"])
-    agent.eval()
-    return train_cfg, agent, env, state["counters"]["frames"]
-
-
-def load_agent_file(path: Path):
-    """A released agent (``scripts/release_agent.py``): world model and actor, no run dir."""
-    from torchrl_aif.trainers import load_released_agent
-
-    holder = {}
-
-    def build(config: dict, state_layout: dict | None):
-        holder["cfg"] = config_from_dict(TrainConfig, config)
-        layout = (MazeLayout.from_dict(state_layout) if state_layout else
-                  MazeLayout.load("paper", holder["cfg"].max_steps))
-        holder["env"] = make_eval_env(holder["cfg"], layout)
-        return make_agent(holder["cfg"], holder["env"])
-
-    agent, _, card = load_released_agent(path, build)
-    return holder["cfg"], agent, holder["env"], card.get("frames")
 
 
 def resume_progress(path: Path, settings: dict, overwrite: bool):
@@ -172,13 +100,6 @@ def resume_progress(path: Path, settings: dict, overwrite: bool):
     return done, save
 
 
-def make_eval_env(train_cfg, layout: MazeLayout):
-    env = make_maze_env(layout=layout, goal_observation=True)
-    env.append_transform(make_state_primer(train_cfg.model.hidden_size,
-                                           env.action_spec.shape[-1]))
-    return env
-
-
 def plot_predictions(rollout, path, camera: int = 3, max_rows: int = 4):
     """Fig. 3d: for the first planning steps of an episode, the predicted north-camera frames
     ``x_{t+1..t+N}`` (with ``c_tau``) under the frames actually observed."""
@@ -211,9 +132,7 @@ def plot_predictions(rollout, path, camera: int = 3, max_rows: int = 4):
             show(axes[i, k + 1], preds[t, k], f"t+{k + 1} ({float(weights[t, k]):.2f})")
     fig.suptitle("north camera: actual frames (top) and the chosen plan's predictions "
                  "(c_tau in parentheses)", fontsize=8)
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+    save_figure(fig, path, dpi=120)
 
 
 def main(argv):

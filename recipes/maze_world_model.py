@@ -40,6 +40,7 @@ from torchrl_aif.data import (  # noqa: E402
     make_sequence_replay_buffer,
 )
 from torchrl_aif.envs import MazeLayout, make_maze_env  # noqa: E402
+from torchrl_aif.evaluation.plots import save_figure  # noqa: E402
 from torchrl_aif.modules import (  # noqa: E402
     TanhGaussianActorHead,
     VariationalRNN,
@@ -179,9 +180,7 @@ def picture(world_model, episode, path, horizon: int, start: int = 4):
                     ax.set_title(f"t={t}" if j == 0 else f"t+{j}", fontsize=7)
     fig.suptitle("actual frames / posterior reconstruction / k-step prior prediction (RGB)",
                  fontsize=8)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    save_figure(fig, path, dpi=110)
 
 
 def main(argv):

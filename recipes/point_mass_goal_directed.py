@@ -55,23 +55,19 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Literal
 
-import matplotlib
+import numpy as np
+import torch
+from torchrl.collectors import Collector
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-import torch  # noqa: E402
-import tqdm  # noqa: E402
-from torchrl.collectors import Collector  # noqa: E402
-
-from torchrl_aif.data import REPLAY_KEYS, make_sequence_replay_buffer, replay_capacity  # noqa: E402
-from torchrl_aif.envs.point_mass import make_point_mass_env, unwrap_point_mass  # noqa: E402
-from torchrl_aif.evaluation import evaluate_policy, json_safe, records_to_json  # noqa: E402
-from torchrl_aif.modules import VariationalRNN  # noqa: E402
-from torchrl_aif.planners import ActiveInferencePlanner  # noqa: E402
-from torchrl_aif.trainers import HabitualAgent, JointUpdater  # noqa: E402
-from torchrl_aif.utils import apply_overrides, config_from_dict  # noqa: E402
-from torchrl_aif.utils.config import ConfigError, config_to_dict  # noqa: E402
+from torchrl_aif.data import make_sequence_replay_buffer, replay_capacity
+from torchrl_aif.envs.point_mass import make_point_mass_env, unwrap_point_mass
+from torchrl_aif.evaluation import evaluate_policy, json_safe, records_to_json
+from torchrl_aif.evaluation.plots import plot_trajectories
+from torchrl_aif.modules import VariationalRNN
+from torchrl_aif.planners import ActiveInferencePlanner
+from torchrl_aif.trainers import HabitualAgent, JointTrainer, JointUpdater
+from torchrl_aif.utils import apply_overrides, config_from_dict
+from torchrl_aif.utils.config import ConfigError, config_to_dict
 
 
 # --- configuration --------------------------------------------------------------------------
@@ -263,6 +259,7 @@ def main(argv: list[str]) -> dict:
 
 
 def train(cfg: Config, agent: HabitualAgent, history: list[dict]) -> dict:
+    """The habitual learning phase: collection, the joint update, periodic evaluation."""
     c = cfg.collector
     policy = agent.policy()
     eval_env = make_env(cfg, cfg.eval.seed, policy=policy)
@@ -274,45 +271,20 @@ def train(cfg: Config, agent: HabitualAgent, history: list[dict]) -> dict:
     collector = Collector(functools.partial(make_env, cfg, cfg.seed + 1), policy,
                           frames_per_batch=c.frames_per_batch, total_frames=c.total_frames,
                           auto_register_policy_transforms=True)  # appends the primer
-    bar = tqdm.tqdm(total=c.total_frames, unit="frame", disable=not cfg.progress,
-                    dynamic_ncols=True)
-    frames, recent, metrics = 0, [], {}
-    start = time.perf_counter()
-    for batch in collector:
-        batch = batch.reshape(-1)
-        replay_buffer.extend(batch.select(*REPLAY_KEYS))
-        frames += batch.numel()
-        bar.update(batch.numel())
-        done = batch["next", "done"].reshape(-1)
-        for t in done.nonzero().reshape(-1).tolist():
-            success = bool(batch["next", "terminated"][t])
-            recent = (recent + [success])[-50:]
-            history.append({"kind": "train", "frames": frames - batch.numel() + t + 1,
-                            "success": success,
-                            "length": int(batch["next", "step_count"][t])})
-        if frames - batch.numel() >= c.random_frames:  # this batch is past the random phase
-            for _ in range(batch.numel() // c.update_every):
-                metrics = updater.step()
-        bar.set_postfix(success=f"{np.mean(recent or [0]):.2f}", updates=updater.updates,
-                        alpha=f"{metrics.get('alpha', 1.0):.3f}")
-        if frames // cfg.eval.every_frames > (frames - batch.numel()) // cfg.eval.every_frames:
-            summary, _ = evaluate_policy(eval_env, policy, cfg.eval.episodes_during_training,
-                                         cfg.eval.seed)
-            history.append({"kind": "eval", "frames": frames, **summary,
-                            **{f"loss/{k}": v for k, v in metrics.items()}})
-            tqdm.tqdm.write(f"[{frames} frames] habitual eval success "
-                            f"{summary['success_rate']:.2f}, steps "
-                            f"{summary['steps_to_success']:.1f}, wrong goal first "
-                            f"{summary['wrong_goal_first_rate']:.2f}; train success "
-                            f"{np.mean(recent or [0]):.2f}, kl {metrics.get('kl', 0):.3f}, "
-                            f"nll/el {metrics.get('nll_per_element', 0):.3f}, alpha "
-                            f"{metrics.get('alpha', 1):.3f}, entropy "
-                            f"{metrics.get('entropy', 0):.2f}")
-    bar.close()
+
+    def evaluate(trainer) -> dict:  # deterministic habitual episodes
+        summary, _ = evaluate_policy(eval_env, policy, cfg.eval.episodes_during_training,
+                                     cfg.eval.seed)
+        return summary
+
+    trainer = JointTrainer(collector, replay_buffer, updater, total_frames=c.total_frames,
+                           random_frames=c.random_frames, update_every=c.update_every,
+                           evaluate=evaluate, eval_every=cfg.eval.every_frames,
+                           history=history, progress=cfg.progress, window=50)
+    result = trainer.train()
     collector.shutdown()
     eval_env.close()
-    return {"frames": frames, "updates": updater.updates,
-            "wall_seconds": time.perf_counter() - start}
+    return {k: result[k] for k in ("frames", "updates", "wall_seconds")}
 
 
 def evaluate(cfg: Config, run_dir: Path, agent: HabitualAgent, training: dict) -> dict:
@@ -336,7 +308,10 @@ def evaluate(cfg: Config, run_dir: Path, agent: HabitualAgent, training: dict) -
     print("latent control:", json.dumps(report["latent_control"]))
     (run_dir / "report.json").write_text(json.dumps(json_safe(
         {**report, "records": {k: records_to_json(v) for k, v in rows.items()}}), indent=2))
-    plot_trajectories(unwrap_point_mass(env), rows, run_dir / "trajectories.png")
+    inner = unwrap_point_mass(env)
+    names = [f"{k} at ({x:.1f}, {y:.1f})" for k, (x, y) in enumerate(inner.goals.tolist())]
+    plot_trajectories(inner.draw, rows, run_dir / "trajectories.png", goal_names=names,
+                      max_per_panel=12)
     print(format_table(report))
     print(f"report and figure in {run_dir}")
     env.close()
@@ -386,44 +361,6 @@ def format_table(report: dict) -> str:
                      f"{s['steps_to_success_sem']:4.2f} {s['wrong_goal_first_rate']:12.2f} "
                      f"{s['seconds_per_step']:9.4f}")
     return "\n".join(lines)
-
-
-def plot_trajectories(env, rows: dict, path, max_per_panel: int = 12):
-    """Top-down trajectories: one row per behaviour, one column per effective goal."""
-    fig, axes = plt.subplots(len(rows), env.n_goals, figsize=(3.4 * env.n_goals,
-                                                               3.4 * len(rows)), squeeze=False)
-    s = env.size
-    for i, (label, records) in enumerate(rows.items()):
-        for g in range(env.n_goals):
-            ax = axes[i, g]
-            ax.add_patch(plt.Rectangle((-s, -s), 2 * s, 2 * s, fill=False, lw=1.5))
-            ax.add_patch(plt.Rectangle((-env.start_size, -env.start_size), 2 * env.start_size,
-                                       2 * env.start_size, color="orange", alpha=0.4))
-            for k, centre in enumerate(env.goals):
-                ax.add_patch(plt.Circle(centre, env.goal_radius, color="green",
-                                        alpha=0.6 if k == g else 0.15))
-            chosen = [r for r in records if r.goal_index == g][:max_per_panel]
-            for k, r in enumerate(chosen):
-                xy = np.asarray(r.positions)
-                ax.plot(xy[:, 0], xy[:, 1], "-", lw=1.0, alpha=0.9,
-                        color=plt.cm.viridis(k / max(1, len(chosen) - 1)))
-                ax.plot(xy[0, 0], xy[0, 1], "o", ms=2.5, color="k")
-            all_g = [r for r in records if r.goal_index == g]
-            rate = np.mean([r.success for r in all_g]) if all_g else float("nan")
-            steps = [r.steps for r in all_g if r.success]
-            gx, gy = env.goals[g].tolist()
-            ax.set_title(f"{label}, goal {g} at ({gx:.1f}, {gy:.1f})\n"
-                         f"{len(all_g)} episodes, success {rate:.0%}, steps "
-                         f"{np.mean(steps) if steps else float('nan'):.1f}", fontsize=8)
-            ax.set_xlim(-s - 0.05, s + 0.05)
-            ax.set_ylim(-s - 0.05, s + 0.05)
-            ax.set_aspect("equal")
-            ax.set_xticks([])
-            ax.set_yticks([])
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return path
 
 
 if __name__ == "__main__":

@@ -14,14 +14,12 @@ follow them.
 from __future__ import annotations
 
 import argparse
-import sys
 from pathlib import Path
 
 import torch
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "recipes"))
-
-from maze_goal_directed import PlannerConfig, load_run, make_planner  # noqa: E402
+from torchrl_aif.planners.config import PlannerConfig, make_planner
+from torchrl_aif.trainers.maze import load_run
 
 
 def main(argv=None):

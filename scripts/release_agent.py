@@ -14,13 +14,10 @@ from __future__ import annotations
 import argparse
 import json
 import subprocess
-import sys
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "recipes"))
-from maze_goal_directed import load_run, run_layout  # noqa: E402
-
-from torchrl_aif.trainers import release_agent  # noqa: E402
+from torchrl_aif.trainers import release_agent
+from torchrl_aif.trainers.maze import load_run, run_layout
 
 
 def main(argv=None):

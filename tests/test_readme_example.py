@@ -20,9 +20,11 @@ def test_readme_own_env_example_trains_and_plans():
     finally:
         torch.set_num_threads(threads)
     losses, rollout, probe = namespace["losses"], namespace["rollout"], namespace["probe"]
-    # batches of 100 frames: the 10th brings the buffer to 1,000; 31 batches x 33 updates
-    assert namespace["updater"].updates == 31 * 33
-    assert all(torch.isfinite(torch.tensor(v)) for v in losses[-1].values())
+    # batches of 100 frames: the 11th is the first past the 1,000 random frames; 30 batches x
+    # 33 updates
+    assert namespace["updater"].updates == 30 * 33
+    assert namespace["trainer"].counters["frames"] == 4_000
+    assert all(torch.isfinite(torch.tensor(v)) for v in losses.values())
     assert rollout.shape == (100,) and bool(rollout["planned"].all())
     assert rollout["z"].shape == (100, 4) and rollout["z"].abs().max() <= 1.0  # tanh box
     assert 0.0 <= probe["spread"] < 4.0

@@ -68,6 +68,33 @@ def test_burn_in_state_equals_filtering_the_whole_episode():
     assert checked > 0  # some slices did start mid-episode
 
 
+def test_burn_in_as_a_buffer_transform_gives_the_same_batches_as_calling_it():
+    wm = VariationalRNN.for_vectors(3, z_dim=2, hidden_size=HIDDEN, embed_size=16)
+    batches = []
+    for as_transform in (False, True):
+        rb = make_sequence_replay_buffer(50, num_slices=4, slice_len=4)
+        rb.extend(torch.cat(_episodes([30, 30])))  # episode 0's start overwritten: masking
+        burn_in = BurnIn(wm, rb, sample=False)
+        if as_transform:
+            rb.append_transform(burn_in)
+        torch.manual_seed(3)
+        got = [rb.sample() if as_transform else burn_in(rb.sample()) for _ in range(10)]
+        batches.append((got, burn_in.dropped_rows, burn_in.burned_rows))
+    (plain, dropped, burned), (transformed, dropped_t, burned_t) = batches
+    assert dropped == dropped_t > 0 and burned == burned_t > 0
+    for a, b in zip(plain, transformed, strict=True):
+        for key in ("h", "c", ("collector", "mask"), ("next", "observation"), "index"):
+            assert torch.equal(a[key], b[key]), key
+
+
+def test_burn_in_without_the_sample_index_says_how_to_use_it():
+    wm = VariationalRNN.for_vectors(3, z_dim=2, hidden_size=HIDDEN, embed_size=16)
+    rb = make_sequence_replay_buffer(50, num_slices=2, slice_len=4)
+    rb.extend(torch.cat(_episodes([10])))
+    with pytest.raises(KeyError, match="index"):
+        BurnIn(wm, rb)(rb.sample().exclude("index"))
+
+
 def test_burn_in_masks_slices_whose_episode_start_was_overwritten():
     wm = VariationalRNN.for_vectors(3, z_dim=2, hidden_size=HIDDEN, embed_size=16)
     rb = make_sequence_replay_buffer(50, num_slices=4, slice_len=4)

@@ -1,5 +1,6 @@
 import pytest
 import torch
+import torchrl.objectives
 from tensordict import TensorDict
 
 from torchrl_aif.modules import VariationalRNN
@@ -50,7 +51,7 @@ def test_bootstrap_target_carries_no_gradient():
     feature = torch.randn(4, H, requires_grad=True)
     next_feature = torch.randn(4, H, requires_grad=True)
     done = torch.zeros(4, dtype=torch.bool)
-    out = sac(feature, torch.zeros(4, 2), torch.ones(4), next_feature, done)
+    out = sac.losses(feature, torch.zeros(4, 2), torch.ones(4), next_feature, done)
     out["loss_qvalue"].backward()
     assert next_feature.grad is None and feature.grad is not None
 
@@ -64,8 +65,8 @@ def test_terminal_target_is_the_reward_and_alpha_target_entropy_is_minus_action_
             p.zero_()
         for p in sac.qvalue.parameters():
             p.zero_()
-    out = sac(torch.zeros(3, H), torch.zeros(3, 2), torch.full((3,), 100.0), torch.zeros(3, H),
-              torch.ones(3, dtype=torch.bool))
+    out = sac.losses(torch.zeros(3, H), torch.zeros(3, 2), torch.full((3,), 100.0),
+                     torch.zeros(3, H), torch.ones(3, dtype=torch.bool))
     # Q = 0 for both critics, target = 100: 0.5 * (100^2 + 100^2)
     assert float(out["loss_qvalue"]) == pytest.approx(10_000.0)
 
@@ -81,3 +82,44 @@ def test_tanh_gaussian_actions_stay_in_bounds_and_log_prob_matches_change_of_var
     u = torch.atanh((action / 2.0).clamp(-0.999999, 0.999999))
     expected = (base.log_prob(u) - torch.log(2.0 * (1 - torch.tanh(u) ** 2))).sum(-1)
     torch.testing.assert_close(log_prob, expected, atol=1e-3, rtol=1e-3)
+
+
+def test_sac_loss_reads_its_tensordict_keys_and_set_keys_renames_them():
+    from torchrl_aif.objectives import SACv1Loss
+
+    agent = _agent()
+    sac = agent.sac
+    assert isinstance(sac, torchrl.objectives.LossModule)
+    torch.manual_seed(0)
+    f, nf, a = torch.randn(3, H), torch.randn(3, H), torch.rand(3, 2) - 0.5
+    r, done = torch.tensor([1.0, 0.0, 5.0]), torch.tensor([False, True, False])
+    torch.manual_seed(1)
+    ref = sac.losses(f, a, r, nf, done)
+    td = TensorDict({"s": f, "act": a, "next": {"s": nf, "reward": r[:, None],
+                                                "terminated": done[:, None]}}, [3])
+    sac.set_keys(feature="s", next_feature="s", action="act")
+    torch.manual_seed(1)
+    out = sac(td)
+    for k in ("loss_qvalue", "loss_actor", "loss_value", "loss_alpha"):
+        assert torch.equal(out[k], ref[k]), k
+    with pytest.raises(ValueError, match="not an accepted tensordict key"):
+        sac.set_keys(features="s")
+    assert SACv1Loss.default_keys().feature == "feature"
+
+
+def test_joint_loss_set_keys_reaches_the_free_energy_and_renamed_batches_give_equal_losses():
+    agent = _agent()
+    assert isinstance(agent.loss, torchrl.objectives.LossModule)
+    batch = _batch()
+    torch.manual_seed(2)
+    ref = agent.loss(batch.clone())
+    renamed = batch.clone().rename_key_("observation", "pixels").rename_key_(
+        ("next", "observation"), ("next", "pixels")).rename_key_("action", "act")
+    agent.loss.set_keys(observation="pixels", action="act", belief_h="bh", belief_c="bc")
+    assert agent.loss.free_energy.tensor_keys.observation == "pixels"
+    assert agent.loss.free_energy.tensor_keys.belief_h == "bh"
+    torch.manual_seed(2)
+    out = agent.loss(renamed)
+    assert "bh" in renamed.keys() and "belief_h" not in renamed.keys()
+    for k in ("loss_kl", "loss_nll", "loss_qvalue", "loss_actor", "loss_value"):
+        assert torch.equal(out[k], ref[k]), k

@@ -549,3 +549,34 @@ def test_candidates_lists_every_plan_and_marks_the_one_forward_chooses():
     torch.testing.assert_close(plans["z"][plans["chosen"]][:, 1], out["z"])  # z_t of the pick
     torch.testing.assert_close(plans["free_energy"][plans["chosen"]], out["plan_free_energy"])
     assert "z" not in td.keys() or not torch.equal(td["z"], out["z"])  # nothing written to td
+
+
+# --- Eq. (6) held in one object ------------------------------------------------------------
+def test_the_planner_reads_every_eq6_setting_from_its_goal_free_energy_object():
+    from torchrl_aif.planners import CEMLatentPlanner, GoalFreeEnergy
+
+    model = _vector_model()
+    planner = ActiveInferencePlanner(model, horizon=4, num_candidates=3, iterations=2,
+                                     goal_weight=2.0, keep_fraction=0.5)
+    cem = CEMLatentPlanner(model, horizon=3, population=8, num_elites=2, generations=2)
+    for p in (planner, cem):
+        assert isinstance(p.free_energy, GoalFreeEnergy)
+    fe = planner.free_energy
+    assert (fe.horizon, fe.goal_weight, fe.keep_fraction) == (4, 2.0, 0.5)
+    planner.goal_weight = 3.0  # the planner's attribute writes the object
+    assert fe.goal_weight == 3.0
+    with pytest.raises(ValueError, match="goal_weight"):
+        planner.goal_weight = float("nan")
+    # the gradient objective scores with the object's goal weight: KL + obs NLL + beta * goal
+    td = _td(model, batch=(2,))
+    targets = fe.targets(td["observation"], td["goal_observation"])
+    torch.manual_seed(0)
+    theta = planner.random_plan((2, 3))
+    a_mu, a_sigma, a_c = planner.split_plan(theta)
+    terms = plan_free_energy(model, td["h"], td["c"], targets, torch.tanh(a_mu),
+                             torch.nn.functional.softplus(a_sigma), a_c)
+    total = planner.plan_objective(theta, td["h"], td["c"], targets)
+    torch.testing.assert_close(total, terms.kl + terms.observation_nll + 3.0 * terms.goal_nll)
+    theta.requires_grad_(True)
+    planner.plan_objective(theta, td["h"], td["c"], targets).sum().backward()
+    assert theta.grad is not None and all(p.grad is None for p in model.parameters())

@@ -2,7 +2,6 @@
 
 import hashlib
 import json
-import sys
 from pathlib import Path
 
 import pytest
@@ -14,10 +13,9 @@ from torchrl_aif.trainers import load_released_agent, release_agent
 
 ROOT = Path(__file__).resolve().parents[2]
 AGENTS = sorted((ROOT / "agents").glob("*.pt"))
-sys.path.insert(0, str(ROOT / "recipes"))
-from maze_goal_directed import PlannerConfig, load_agent_file, make_planner  # noqa: E402
-from maze_sac_vrnn import Config, make_agent  # noqa: E402
 
+from torchrl_aif.planners.config import PlannerConfig, make_planner  # noqa: E402
+from torchrl_aif.trainers.maze import Config, load_agent_file, make_agent  # noqa: E402
 from torchrl_aif.utils import apply_overrides  # noqa: E402
 from torchrl_aif.utils.config import config_to_dict  # noqa: E402
 

@@ -78,9 +78,7 @@ def test_cuda_on_a_machine_without_a_gpu_is_refused(tmp_path):
 
 def test_resume_overrides_that_cannot_apply_are_refused_and_leave_the_config(tmp_path):
     run_dir = tmp_path / "run"
-    sys.path.insert(0, str(ROOT / "recipes"))
-    from maze_sac_vrnn import Config
-
+    from torchrl_aif.trainers.maze import Config
     from torchrl_aif.utils.config import config_to_dict
     run_dir.mkdir()
     (run_dir / "config.json").write_text(json.dumps(config_to_dict(Config())))

@@ -52,6 +52,11 @@ class SequenceReplayBuffer(TensorDictReplayBuffer):
     frames written without it) is left out of the losses (its ``mask_key`` entry set to
     ``False``; counted in :attr:`unlinked`). Frames are expected in time order per trajectory
     within a write (as a collector's batch of one env is).
+
+    Transforms appended with ``append_transform`` (such as :class:`BurnIn`) run on the linked
+    batch, after the sample's ``index`` and mask are set and ``("next", observation)`` is put
+    back, so ``rb.sample()`` returns slices ready for the losses. (One reader at a time: the
+    transforms are held aside while the parent samples.)
     """
 
     def __init__(self, *args, observation_key="observation", traj_key=("collector", "traj_ids"),
@@ -124,11 +129,26 @@ class SequenceReplayBuffer(TensorDictReplayBuffer):
 
     # --- reading ----------------------------------------------------------------------------
     def sample(self, *args, **kwargs):
-        out = super().sample(*args, **kwargs)
+        transform = self._transform
+        has_transform = transform is not None and len(transform) > 0
+        if has_transform:  # run after linking, on a batch with its index and mask
+            self._transform = None
+        try:
+            out = super().sample(*args, **kwargs)
+        finally:
+            if has_transform:
+                self._transform = transform
         batch = out[0] if isinstance(out, tuple) else out
+        locked = batch.is_locked
+        if locked:
+            batch.unlock_()
         if self.next_observation_key not in batch.keys(True):
             self._link(batch)
-        return out
+        if has_transform:
+            batch = transform(batch)
+        if locked:
+            batch.lock_()
+        return (batch, *out[1:]) if isinstance(out, tuple) else batch
 
     def _link(self, batch: TensorDictBase) -> None:
         obs = batch.get(self.observation_key)
@@ -202,6 +222,12 @@ def make_sequence_replay_buffer(
 class BurnIn:
     """Recompute the carried state ``(h, c)`` at the first frame of every sampled slice.
 
+    A replay-buffer transform: ``rb.append_transform(BurnIn(world_model, rb))`` makes
+    ``rb.sample()`` return burned-in slices (:class:`SequenceReplayBuffer` runs its transforms
+    on the linked batch); :class:`~torchrl_aif.trainers.JointUpdater` appends one to the buffer
+    it is given. Calling it on a sampled batch (``burn_in(rb.sample())``) does the same. The
+    batch is moved to the world model's device.
+
     For a slice starting at frame ``k`` of its episode (``step_count``), frames ``0..k-1`` are
     read back from the buffer and filtered from the zero state without gradient; the result is
     written under ``state_keys`` at the slice's first frame (the other frames get zeros: the
@@ -238,6 +264,13 @@ class BurnIn:
     def __call__(self, batch: TensorDictBase) -> TensorDictBase:
         if batch.ndim != 2:
             raise ValueError(f"BurnIn expects [B, T] slices, got {tuple(batch.batch_size)}")
+        if "index" not in batch.keys():
+            raise KeyError("BurnIn needs the sample's storage 'index' in the batch: append it "
+                           "to a SequenceReplayBuffer (whose transforms see the index) or call "
+                           "it on rb.sample()'s output")
+        model_device = next(self.world_model.parameters()).device
+        if batch.device != model_device:
+            batch = batch.to(model_device)
         storage = self.replay_buffer.storage
         capacity, stored = storage.max_size, len(storage)
         start_index = batch.get("index")[:, 0].reshape(-1).long()

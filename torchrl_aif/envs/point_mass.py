@@ -123,6 +123,26 @@ class PointMassEnv(gym.Env):
     def n_goals(self) -> int:
         return len(self.goals)
 
+    def draw(self, ax, effective_goal: int | None = None):
+        """Draw the arena top-down on matplotlib axes ``ax``: the square, the start area in
+        orange, the goal discs in green (``effective_goal`` solid); returns ``ax`` (world
+        coordinates, for plotting trajectories on it)."""
+        import matplotlib.pyplot as plt
+
+        s = self.size
+        ax.add_patch(plt.Rectangle((-s, -s), 2 * s, 2 * s, fill=False, lw=1.5))
+        ax.add_patch(plt.Rectangle((-self.start_size, -self.start_size), 2 * self.start_size,
+                                   2 * self.start_size, color="orange", alpha=0.4))
+        for k, centre in enumerate(self.goals):
+            ax.add_patch(plt.Circle(centre, self.goal_radius, color="green",
+                                    alpha=0.6 if k == effective_goal else 0.15))
+        ax.set_xlim(-s - 0.05, s + 0.05)
+        ax.set_ylim(-s - 0.05, s + 0.05)
+        ax.set_aspect("equal")
+        ax.set_xticks([])
+        ax.set_yticks([])
+        return ax
+
     def _observation(self, position, visited) -> np.ndarray:
         if self.observe_visited:
             return np.concatenate([position, visited]).astype(np.float32)

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
 import matplotlib
 
@@ -13,7 +13,15 @@ import numpy as np  # noqa: E402
 
 from torchrl_aif.envs.layout import MazeLayout, draw_layout  # noqa: E402
 
-__all__ = ["bin_curves", "plot_learning_curve", "plot_trajectories"]
+__all__ = ["bin_curves", "plot_learning_curve", "plot_trajectories", "save_figure"]
+
+
+def save_figure(fig, path, dpi: int = 120):
+    """Lay out, write and close ``fig``; returns ``path``."""
+    fig.tight_layout()
+    fig.savefig(path, dpi=dpi)
+    plt.close(fig)
+    return path
 
 
 def bin_curves(runs: Sequence[np.ndarray], bins: int = 20) -> tuple[np.ndarray, np.ndarray]:
@@ -62,27 +70,36 @@ def plot_learning_curve(runs: Sequence[Sequence[tuple[float, float]]], path, *,
     if title:
         ax.set_title(title)
     ax.legend(fontsize=8)
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return path
+    return save_figure(fig, path)
 
 
-def plot_trajectories(layout: MazeLayout, rows: dict[str, Sequence], path, *,
-                      max_per_panel: int = 10):
+def plot_trajectories(background: MazeLayout | Callable, rows: dict[str, Sequence], path, *,
+                      goal_names: Sequence[str] | None = None, max_per_panel: int = 10):
     """Top-down trajectories, one row per behaviour and one column per effective goal (3c).
 
-    ``rows`` maps a row label (e.g. "habitual", "goal-directed") to episode records (objects
-    with ``positions``, ``goal_index`` and ``success``; red crosses mark where the steps listed
-    in a record's ``collision_steps``, if it has them, ended).
+    ``background`` is a :class:`~torchrl_aif.envs.MazeLayout` (drawn with ``draw_layout``) or,
+    for any other env, a callable ``draw(ax, goal_index)`` that draws the arena with that goal
+    marked effective; ``goal_names`` then names the columns. ``rows`` maps a row label (e.g.
+    "habitual", "goal-directed") to episode records (objects with ``positions``,
+    ``goal_index`` and ``success``; red crosses mark where the steps listed in a record's
+    ``collision_steps``, if it has them, ended).
     """
-    goals = layout.goal_names
+    if isinstance(background, MazeLayout):
+        layout = background
+        goals = layout.goal_names
+
+        def draw(ax, g):
+            draw_layout(ax, layout, effective_goal=g, labels=False)
+    else:
+        if goal_names is None:
+            raise ValueError("a drawing callable as background needs goal_names=")
+        goals, draw = list(goal_names), background
     fig, axes = plt.subplots(len(rows), len(goals), figsize=(3.6 * len(goals), 3.6 * len(rows)),
                              squeeze=False)
     for i, (label, records) in enumerate(rows.items()):
         for g, name in enumerate(goals):
             ax = axes[i, g]
-            draw_layout(ax, layout, effective_goal=name, labels=False)
+            draw(ax, g)
             chosen = [r for r in records if r.goal_index == g][:max_per_panel]
             for k, r in enumerate(chosen):
                 xy = np.asarray(r.positions)
@@ -95,7 +112,4 @@ def plot_trajectories(layout: MazeLayout, rows: dict[str, Sequence], path, *,
             rate = np.mean([r.success for r in chosen]) if chosen else math.nan
             ax.set_title(f"{label}: goal {name}\n{len(chosen)} episodes, success {rate:.0%}",
                          fontsize=9)
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return path
+    return save_figure(fig, path)

@@ -2,8 +2,11 @@
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import torch
 from tensordict import TensorDict, TensorDictBase
+from tensordict.utils import NestedKey
 from torchrl.objectives import LossModule
 
 from torchrl_aif.modules.world_model import VariationalRNN
@@ -31,8 +34,10 @@ class FreeEnergyLoss(LossModule):
     Args:
         world_model (VariationalRNN): the model to train.
         kl_weight (float): weight of the KL term (1 is the free energy). Default 1.
-        observation_key, state_keys, mask_key: tensordict keys.
-        belief_keys: where the filtered states are written (for losses that reuse them).
+        observation_key, state_keys, mask_key, belief_keys: the default tensordict keys
+            (``belief_keys``: where the filtered states are written, for losses that reuse
+            them); change them with :meth:`set_keys` (``observation``, ``state_h``,
+            ``state_c``, ``mask``, ``belief_h``, ``belief_c``).
         score_last_next (bool): also score the next observation of each row's last valid entry
             (``("next", observation_key)``), so the last frame of an episode, the one inside
             the goal area, is a prediction target. Without it a ``[B, T]`` slice scores only
@@ -50,6 +55,17 @@ class FreeEnergyLoss(LossModule):
         ['free_energy', 'kl']
     """
 
+    @dataclass
+    class _AcceptedKeys:
+        observation: NestedKey = "observation"
+        state_h: NestedKey = "h"
+        state_c: NestedKey = "c"
+        mask: NestedKey = ("collector", "mask")
+        belief_h: NestedKey = "belief_h"
+        belief_c: NestedKey = "belief_c"
+
+    default_keys = _AcceptedKeys
+
     def __init__(self, world_model: VariationalRNN, kl_weight: float = 1.0,
                  observation_key="observation", state_keys=("h", "c"),
                  mask_key=("collector", "mask"), belief_keys=("belief_h", "belief_c"),
@@ -58,24 +74,27 @@ class FreeEnergyLoss(LossModule):
         self.score_last_next = bool(score_last_next)
         self.world_model = world_model
         self.kl_weight = float(kl_weight)
-        self.observation_key = observation_key
-        self.state_keys = tuple(state_keys)
-        self.mask_key = mask_key
-        self.belief_keys = tuple(belief_keys)
         self.sample = sample
+        self.set_keys(observation=observation_key, state_h=state_keys[0],
+                      state_c=state_keys[1], mask=mask_key, belief_h=belief_keys[0],
+                      belief_c=belief_keys[1])
+
+    def _forward_value_estimator_keys(self, **kwargs) -> None:
+        pass  # no value estimator
 
     def forward(self, tensordict: TensorDictBase) -> TensorDict:
         if tensordict.ndim != 2:
             raise ValueError(f"FreeEnergyLoss expects a [B, T] tensordict, got batch size "
                              f"{tuple(tensordict.batch_size)}")
-        obs = tensordict.get(self.observation_key)
-        h0 = tensordict.get(self.state_keys[0])[:, 0]
-        c0 = tensordict.get(self.state_keys[1])[:, 0]
+        keys = self.tensor_keys
+        obs = tensordict.get(keys.observation)
+        h0 = tensordict.get(keys.state_h)[:, 0]
+        c0 = tensordict.get(keys.state_c)[:, 0]
         out = self.world_model.filter(obs, h0, c0, sample=self.sample)
         nll = -self.world_model.decoder.log_prob(self.world_model.decoder(out.h), obs)
-        tensordict.set(self.belief_keys[0], out.h)
-        tensordict.set(self.belief_keys[1], out.c)
-        mask = tensordict.get(self.mask_key, None)
+        tensordict.set(keys.belief_h, out.h)
+        tensordict.set(keys.belief_c, out.c)
+        mask = tensordict.get(keys.mask, None)
         if self.score_last_next:
             kl, nll = self._with_last_next(tensordict, out, nll, mask)
         else:
@@ -97,10 +116,10 @@ class FreeEnergyLoss(LossModule):
         mask = mask.reshape(B, T).to(torch.bool)
         count = mask.sum(1)
         last = (count - 1).clamp_min(0)
-        next_obs = tensordict.get(("next", self.observation_key))
+        obs_key = self.tensor_keys.observation
+        next_obs = tensordict.get(("next", obs_key), None)
         if next_obs is None:
-            raise KeyError(f"score_last_next needs ('next', {self.observation_key!r}) in the "
-                           "batch")
+            raise KeyError(f"score_last_next needs ('next', {obs_key!r}) in the batch")
         x_last = next_obs[rows, last]
         step = wm.filter_step(out.h[rows, last], out.c[rows, last], wm.encoder(x_last),
                               sample=self.sample)

@@ -4,11 +4,14 @@ from __future__ import annotations
 
 import copy
 import math
+from dataclasses import dataclass
 
 import torch
 from tensordict import TensorDict, TensorDictBase
+from tensordict.utils import NestedKey
 from torch import nn
 from torch.func import functional_call
+from torchrl.objectives import LossModule
 
 from torchrl_aif.modules.sac import QValueHead, TanhGaussianActorHead, ValueHead
 from torchrl_aif.modules.world_model import VariationalRNN
@@ -17,7 +20,7 @@ from torchrl_aif.objectives.free_energy import FreeEnergyLoss, masked_mean
 __all__ = ["JointWorldModelSACLoss", "SACv1Loss"]
 
 
-class SACv1Loss(nn.Module):
+class SACv1Loss(LossModule):
     """Soft actor-critic with a state-value network (Haarnoja et al. 2018, with the adaptive
     temperature of 2019), on precomputed features.
 
@@ -27,11 +30,39 @@ class SACv1Loss(nn.Module):
     next features and carry no gradient. In the actor loss the Q parameters are detached (the
     actor must not train the critics) but the path through the feature is kept.
 
+    Reads from its input tensordict (keys set with :meth:`set_keys`): ``feature`` (the state of
+    the stored ``action``), ``actor_feature`` (optional: the state the actor, value and
+    temperature losses use; default the same), ``action``, ``("next", next_feature)``,
+    ``("next", reward)``, ``("next", terminated)`` and the optional ``mask``. Rewards and
+    flags may carry a trailing singleton dimension.
+
     Args:
         actor, qvalue, value: the heads. gamma (float): 0.8 as in the paper (A.2.2).
         target_entropy (float | "auto"): "auto" is ``-|A|``. init_alpha (float): 1.0.
         tau (float): Polyak factor of :meth:`update_target` (0.005 as Haarnoja et al.).
+
+    Examples:
+        >>> from torchrl_aif.modules import QValueHead, TanhGaussianActorHead, ValueHead
+        >>> sac = SACv1Loss(TanhGaussianActorHead(8, 2, 2.0, (16,)), QValueHead(8, 2, (16,)),
+        ...                 ValueHead(8, (16,)))
+        >>> td = TensorDict({"feature": torch.randn(4, 8), "action": torch.zeros(4, 2),
+        ...                  "next": {"feature": torch.randn(4, 8), "reward": torch.ones(4, 1),
+        ...                           "terminated": torch.zeros(4, 1, dtype=torch.bool)}}, [4])
+        >>> sorted(k for k in sac(td).keys() if k.startswith("loss_"))
+        ['loss_actor', 'loss_alpha', 'loss_qvalue', 'loss_value']
     """
+
+    @dataclass
+    class _AcceptedKeys:
+        feature: NestedKey = "feature"
+        actor_feature: NestedKey = "actor_feature"
+        next_feature: NestedKey = "feature"  # read under "next"
+        action: NestedKey = "action"
+        reward: NestedKey = "reward"  # read under "next"
+        terminated: NestedKey = "terminated"  # read under "next"
+        mask: NestedKey = ("collector", "mask")
+
+    default_keys = _AcceptedKeys
 
     def __init__(self, actor: TanhGaussianActorHead, qvalue: QValueHead, value: ValueHead,
                  gamma: float = 0.8, target_entropy="auto", init_alpha: float = 1.0,
@@ -49,10 +80,32 @@ class SACv1Loss(nn.Module):
     def alpha(self) -> torch.Tensor:
         return self.log_alpha.exp().detach()
 
-    def forward(self, feature, action, reward, next_feature, terminated, mask=None,
-                actor_feature=None):
-        """``feature`` is the state of the stored ``action`` (Q loss); ``actor_feature`` (default:
-        the same) the state the actor, the value and the temperature are trained on."""
+    def _forward_value_estimator_keys(self, **kwargs) -> None:
+        pass  # the bootstrap target is computed here, no value estimator
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDict:
+        keys = self.tensor_keys
+
+        def flat(x):  # [*B, 1] -> [*B]
+            return x.squeeze(-1) if x.ndim > tensordict.ndim else x
+
+        feature = tensordict.get(keys.feature)
+        actor_feature = tensordict.get(keys.actor_feature, None)
+        actor_feature = feature if actor_feature is None else actor_feature
+        action = tensordict.get(keys.action)
+        reward = flat(tensordict.get(("next", keys.reward)))
+        next_feature = tensordict.get(("next", keys.next_feature))
+        terminated = flat(tensordict.get(("next", keys.terminated))).to(torch.bool)
+        mask = tensordict.get(keys.mask, None)
+        return self.losses(feature, action, reward, next_feature, terminated, mask,
+                           actor_feature)
+
+    def losses(self, feature, action, reward, next_feature, terminated, mask=None,
+               actor_feature=None) -> TensorDict:
+        """The losses on tensors: ``feature`` is the state of the stored ``action`` (Q loss);
+        ``actor_feature`` (default: the same) the state the actor, the value and the
+        temperature are trained on; ``reward`` and ``terminated`` without a trailing
+        singleton dimension."""
         actor_feature = feature if actor_feature is None else actor_feature
         alpha = self.alpha
         with torch.no_grad():
@@ -83,7 +136,7 @@ class SACv1Loss(nn.Module):
             p_t.lerp_(p, self.tau)
 
 
-class JointWorldModelSACLoss(nn.Module):
+class JointWorldModelSACLoss(LossModule):
     """The learning phase's loss (Sect. 2.3): free energy + SAC v1 on the RNN state.
 
     On a ``[B, T]`` slice: the posterior filter gives the belief ``h_{t-1}`` of every frame
@@ -109,8 +162,31 @@ class JointWorldModelSACLoss(nn.Module):
       encoder and the LSTM.
     - ``score_last_next``: passed to :class:`FreeEnergyLoss` (score the terminal frame).
 
+    Tensordict keys (change them with :meth:`set_keys`; the free-energy loss follows):
+    ``observation``, ``action``, ``reward`` and ``terminated`` (read under ``"next"``),
+    ``mask``, ``z`` (the acting latent), ``state_h`` / ``state_c`` (the carried state at each
+    slice's first frame, written by the burn-in), ``belief_h`` / ``belief_c`` (where the
+    filtered states are written). The ``*_key`` arguments set the same keys.
+
     Returns the union of both losses' outputs; sum the ``loss_*`` entries and back-propagate once.
     """
+
+    @dataclass
+    class _AcceptedKeys:
+        observation: NestedKey = "observation"
+        action: NestedKey = "action"
+        reward: NestedKey = "reward"
+        terminated: NestedKey = "terminated"
+        mask: NestedKey = ("collector", "mask")
+        z: NestedKey = "z"
+        state_h: NestedKey = "h"
+        state_c: NestedKey = "c"
+        belief_h: NestedKey = "belief_h"
+        belief_c: NestedKey = "belief_c"
+
+    default_keys = _AcceptedKeys
+    #: the keys the free-energy loss shares with this loss
+    _SHARED = ("observation", "mask", "state_h", "state_c", "belief_h", "belief_c")
 
     def __init__(self, world_model: VariationalRNN, sac: SACv1Loss, kl_weight: float = 1.0,
                  observation_key="observation", action_key="action", reward_key="reward",
@@ -126,13 +202,18 @@ class JointWorldModelSACLoss(nn.Module):
                              f"{consistency_weight}")
         self.world_model = world_model
         self.sac = sac
-        self.free_energy = FreeEnergyLoss(world_model, kl_weight, observation_key,
-                                          mask_key=mask_key, score_last_next=score_last_next)
-        self.keys = (observation_key, action_key, reward_key, terminated_key, mask_key)
+        self.free_energy = FreeEnergyLoss(world_model, kl_weight,
+                                          score_last_next=score_last_next)
         self.rl_weight = float(rl_weight)
         self.rl_latent = rl_latent
         self.consistency_weight = float(consistency_weight)
-        self.z_key = z_key
+        self.set_keys(observation=observation_key, action=action_key, reward=reward_key,
+                      terminated=terminated_key, mask=mask_key, z=z_key)
+
+    def _forward_value_estimator_keys(self, **kwargs) -> None:
+        shared = {k: getattr(self.tensor_keys, k) for k in self._SHARED if k in kwargs}
+        if shared and hasattr(self, "free_energy"):
+            self.free_energy.set_keys(**shared)
 
     #: Take the belief after ``x_{t+1}`` from the filtered slice itself (entry ``t + 1``) and
     #: filter only each row's last valid next frame, instead of re-encoding and re-filtering
@@ -168,30 +249,31 @@ class JointWorldModelSACLoss(nn.Module):
         return h
 
     def forward(self, tensordict: TensorDictBase) -> TensorDict:
-        obs_key, action_key, reward_key, term_key, mask_key = self.keys
+        keys = self.tensor_keys
         out = self.free_energy(tensordict)
-        bh, bc = tensordict.get("belief_h"), tensordict.get("belief_c")
+        bh, bc = tensordict.get(keys.belief_h), tensordict.get(keys.belief_c)
         wm = self.world_model
         actor_feature = None
         if self.rl_latent in ("acting", "hybrid"):
-            z = tensordict.get(self.z_key, None)
+            z = tensordict.get(keys.z, None)
             if z is None:
                 raise KeyError(f"rl_latent={self.rl_latent!r} needs the acting latent "
-                               f"{self.z_key!r} in the replayed batch (keep it in the replay "
+                               f"{keys.z!r} in the replayed batch (keep it in the replay "
                                "keys)")
             feature = wm.rnn(z, bh, bc)[0]
             if self.rl_latent == "hybrid":
                 actor_feature = self.rl_features(bh, bc)
         else:
             feature = self.rl_features(bh, bc)
-        mask = tensordict.get(mask_key, None)
-        next_obs = tensordict.get(("next", obs_key))
+        mask = tensordict.get(keys.mask, None)
+        action = tensordict.get(keys.action)
+        next_obs = tensordict.get(("next", keys.observation))
         consistency = None
         if self.consistency_weight > 0:
             nxt = wm.filter_step(bh, bc, wm.encoder(next_obs), sample=self.sample)  # z^q_t
             mu, _ = self.sac.actor(nxt.h)
             high = self.sac.actor.action_high
-            err = ((high * torch.tanh(mu) - tensordict.get(action_key)) / high).pow(2).sum(-1)
+            err = ((high * torch.tanh(mu) - action) / high).pow(2).sum(-1)
             consistency = self.consistency_weight * masked_mean(err, mask)
         with torch.no_grad():
             if self.consistency_weight > 0:
@@ -202,10 +284,10 @@ class JointWorldModelSACLoss(nn.Module):
                 nxt = wm.filter_step(bh, bc, wm.encoder(next_obs), sample=self.sample)
                 nh, nc = nxt.h, nxt.c
             next_feature = self.rl_features(nh, nc)
-        reward = tensordict.get(("next", reward_key)).squeeze(-1)
-        terminated = tensordict.get(("next", term_key)).squeeze(-1)
-        sac = self.sac(feature, tensordict.get(action_key), reward, next_feature, terminated,
-                       mask, actor_feature=actor_feature)
+        reward = tensordict.get(("next", keys.reward)).squeeze(-1)
+        terminated = tensordict.get(("next", keys.terminated)).squeeze(-1)
+        sac = self.sac.losses(feature, action, reward, next_feature, terminated, mask,
+                              actor_feature=actor_feature)
         if self.rl_weight != 1.0:
             for k in ("loss_qvalue", "loss_actor", "loss_value"):
                 sac[k] = sac[k] * self.rl_weight

@@ -12,6 +12,7 @@ from torchrl_aif.planners.cem import CEMLatentPlanner
 from torchrl_aif.planners.common import LatentPlannerBase
 from torchrl_aif.planners.goals import goal_from_replay
 from torchrl_aif.planners.objective import (
+    GoalFreeEnergy,
     PlanFreeEnergy,
     expected_steps,
     plan_free_energy,
@@ -24,6 +25,7 @@ __all__ = [
     "ActiveInferencePlanner",
     "ActiveInferenceTransform",
     "CEMLatentPlanner",
+    "GoalFreeEnergy",
     "LatentPlannerBase",
     "PlanFreeEnergy",
     "expected_steps",

@@ -17,48 +17,47 @@ from torch.profiler import record_function
 
 from torchrl_aif.modules.world_model import VariationalRNN
 from torchrl_aif.planners.common import LatentPlannerBase
-from torchrl_aif.planners.objective import (
-    plan_free_energy,
-)
+from torchrl_aif.planners.objective import GoalFreeEnergy
 
 __all__ = ["ActiveInferencePlanner", "LatentPlannerBase"]  # the base re-exported from common
 
 
 class _PlanObjective(nn.Module):
     """``theta -> F`` for flat plan tensors; a module so that the frozen weights can be passed
-    in detached with ``torch.func.functional_call`` (no weight gradients are built)."""
+    in detached with ``torch.func.functional_call`` (no weight gradients are built). The
+    settings (horizon, goal weight, decoder rows) are read from ``free_energy``, the planner's
+    :class:`~torchrl_aif.planners.objective.GoalFreeEnergy`."""
 
-    def __init__(self, world_model, horizon, z_dim, max_rows):
+    def __init__(self, world_model, free_energy: GoalFreeEnergy):
         super().__init__()
         self.world_model = world_model
-        self.horizon, self.z_dim, self.max_rows = horizon, z_dim, max_rows
+        self.__dict__["free_energy"] = free_energy  # not a module: holds no weights of its own
 
     def split(self, theta):
-        steps, zd = self.horizon + 1, self.z_dim
+        """``(A^mu, A^sigma [..., N + 1, z_dim], A^c [..., N])`` of flat plans."""
+        steps, zd = self.free_energy.horizon + 1, self.world_model.z_dim
         n = steps * zd
         lead = theta.shape[:-1]
         return (theta[..., :n].reshape(*lead, steps, zd),
                 theta[..., n:2 * n].reshape(*lead, steps, zd), theta[..., 2 * n:])
 
-    def forward(self, theta, h, c, targets, goal_weight=1.0):
+    def forward(self, theta, h, c, targets):
         a_mu, a_sigma, a_c = self.split(theta)
-        return plan_free_energy(self.world_model, h, c, targets, torch.tanh(a_mu),
-                                F.softplus(a_sigma), a_c, max_rows=self.max_rows,
-                                goal_weight=goal_weight).total
+        return self.free_energy(h, c, targets, torch.tanh(a_mu), F.softplus(a_sigma), a_c,
+                                world_model=self.world_model).total
 
 
-def _functional_objective(module, params, theta, h, c, targets, goal_weight=1.0):
-    return torch.func.functional_call(module, params, (theta, h, c, targets, goal_weight))
+def _functional_objective(module, params, theta, h, c, targets):
+    return torch.func.functional_call(module, params, (theta, h, c, targets))
 
 
-def _functional_step(module, params, theta, square_avg, h, c, targets, lr, decay, eps,
-                     goal_weight):
+def _functional_step(module, params, theta, square_avg, h, c, targets, lr, decay, eps):
     """One RMSProp step on the plan, written functionally so that ``torch.compile`` fuses the
     forward pass, its gradient and the update into one graph; the same arithmetic as
     :meth:`ActiveInferencePlanner._eager_step`."""
 
     def total(theta):
-        free_energy = _functional_objective(module, params, theta, h, c, targets, goal_weight)
+        free_energy = _functional_objective(module, params, theta, h, c, targets)
         return free_energy.sum(), free_energy
 
     grad, free_energy = torch.func.grad(total, has_aux=True)(theta)
@@ -239,8 +238,7 @@ class ActiveInferencePlanner(LatentPlannerBase):
         self.warm_start, self.early_stop = bool(warm_start), bool(early_stop)
         self.early_stop_window, self.early_stop_rtol = int(early_stop_window), early_stop_rtol
         # not a registered submodule: the world model's weights appear once in state_dict()
-        self.__dict__["objective"] = _PlanObjective(world_model, self.horizon,
-                                                    world_model.z_dim, self.max_decoder_rows)
+        self.__dict__["objective"] = _PlanObjective(world_model, self.free_energy)
         self.compile = bool(compile)
         self._compiled = None
         self._previous_plan: torch.Tensor | None = None
@@ -249,6 +247,22 @@ class ActiveInferencePlanner(LatentPlannerBase):
     def plan_size(self) -> int:
         """Numbers per candidate: ``A^mu``, ``A^sigma`` (``(N + 1) * z_dim`` each), ``A^c``."""
         return 2 * (self.horizon + 1) * self.world_model.z_dim + self.horizon
+
+    def random_plan(self, shape, device="cpu", dtype=torch.float32) -> torch.Tensor:
+        """Flat plans ``[*shape, plan_size]`` drawn as the planner's own initial candidates
+        (``A^mu``, ``A^sigma``, ``A^c`` concatenated; :meth:`split_plan` splits them)."""
+        return self._random_plan(shape, device, dtype)
+
+    def split_plan(self, theta: torch.Tensor):
+        """``(A^mu, A^sigma [..., N + 1, z_dim], A^c [..., N])`` of flat plans ``theta``."""
+        return self.objective.split(theta)
+
+    def plan_objective(self, theta, h, c, targets) -> torch.Tensor:
+        """Eq. (6) ``F [E, K]`` of flat plans ``theta [E, K, plan_size]`` from carried states
+        ``h, c [E, H]`` and :meth:`~torchrl_aif.planners.objective.GoalFreeEnergy.targets`;
+        differentiable in ``theta`` only (the world model's weights enter detached)."""
+        return _functional_objective(self.objective, self._frozen_params(), theta, h, c,
+                                     targets)
 
     def _random_plan(self, shape, device, dtype):
         steps, zd = self.horizon + 1, self.world_model.z_dim
@@ -301,8 +315,7 @@ class ActiveInferencePlanner(LatentPlannerBase):
         """One RMSProp step on the plan (``theta`` updated in place); returns ``F`` before it."""
         with torch.enable_grad():
             theta.requires_grad_(True)
-            free_energy = _functional_objective(self.objective, params, theta, h, c, targets,
-                                                self.goal_weight)
+            free_energy = _functional_objective(self.objective, params, theta, h, c, targets)
             with record_function("ActiveInferencePlanner/backward"):
                 (grad,) = torch.autograd.grad(free_energy.sum(), theta)
         with torch.no_grad(), record_function("ActiveInferencePlanner/rmsprop"):
@@ -324,7 +337,7 @@ class ActiveInferencePlanner(LatentPlannerBase):
             if self.compile:
                 try:
                     return compiled(self.objective, params, theta, square_avg, h, c, targets,
-                                    self.lr, self.decay, self.eps, self.goal_weight)
+                                    self.lr, self.decay, self.eps)
                 except Exception as err:  # no compiler or an unsupported backend: run eagerly
                     warnings.warn(f"torch.compile failed ({type(err).__name__}: {err}); "
                                   "planning eagerly", stacklevel=2)

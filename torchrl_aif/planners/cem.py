@@ -6,7 +6,6 @@ import torch
 
 from torchrl_aif.modules.world_model import VariationalRNN
 from torchrl_aif.planners.common import LatentPlannerBase
-from torchrl_aif.planners.objective import plan_free_energy
 
 __all__ = ["CEMLatentPlanner"]
 
@@ -113,9 +112,7 @@ class CEMLatentPlanner(LatentPlannerBase):
                                              dtype=h.dtype, device=h.device)
             a_c = mean_c + std_c * torch.randn(n_env, self.population, self.horizon,
                                                dtype=h.dtype, device=h.device)
-            fe = plan_free_energy(self.world_model, h, c, targets, torch.tanh(u), None,
-                                  a_c, max_rows=self.max_decoder_rows,
-                                  goal_weight=self.goal_weight).total
+            fe = self.free_energy(h, c, targets, torch.tanh(u), None, a_c).total
             elite = fe.topk(self.num_elites, -1, largest=False).indices
             u = u.gather(1, elite[..., None, None].expand(-1, -1, steps, zd))
             a_c = a_c.gather(1, elite[..., None].expand(-1, -1, self.horizon))

@@ -15,13 +15,7 @@ from tensordict.nn import TensorDictModuleBase
 from tensordict.utils import NestedKey
 
 from torchrl_aif.modules.world_model import VariationalRNN, observation_to_float
-from torchrl_aif.planners.objective import (
-    PlanFreeEnergy,
-    expected_steps,
-    plan_free_energy,
-    plan_targets,
-    select_plan,
-)
+from torchrl_aif.planners.objective import GoalFreeEnergy, PlanFreeEnergy, expected_steps
 
 __all__ = ["LatentPlannerBase"]
 
@@ -52,6 +46,11 @@ class LatentPlannerBase(TensorDictModuleBase):
     and writes ``z_t`` and the belief ``h_{t-1}`` of the chosen plan. Works on a tensordict of
     any batch shape (``[]`` for one env, ``[E]`` for a batch of envs, each with its own goal).
     See :class:`ActiveInferencePlanner` for the arguments.
+
+    The objective, Eq. (6), and the selection rule are one
+    :class:`~torchrl_aif.planners.objective.GoalFreeEnergy`, :attr:`free_energy`; the
+    planner's ``horizon``, ``goal_weight``, ``keep_fraction`` and ``max_decoder_rows`` read and
+    write its settings.
     """
 
     def __init__(
@@ -77,18 +76,12 @@ class LatentPlannerBase(TensorDictModuleBase):
         max_decoder_rows: int | None = 512,
     ):
         super().__init__()
-        if int(horizon) != horizon or horizon < 1:
-            raise ValueError(f"horizon must be an integer >= 1, got {horizon}")
-        if not 0.0 < keep_fraction <= 1.0:
-            raise ValueError(f"keep_fraction must lie in (0, 1], got {keep_fraction}")
-        if not (math.isfinite(goal_weight) and goal_weight > 0):
-            raise ValueError(f"goal_weight must be a finite number > 0, got {goal_weight}")
         if goal is None and goal_key is None:
             raise ValueError("give either a goal_key to read the goal from or a fixed goal")
         self.world_model = world_model
-        self.horizon = int(horizon)
-        self.keep_fraction = float(keep_fraction)
-        self.goal_weight = float(goal_weight)
+        #: Eq. (6) and the selection rule, with their settings
+        self.free_energy = GoalFreeEnergy(world_model, horizon, goal_weight, keep_fraction,
+                                          max_decoder_rows)
         self.obs_shape = tuple(world_model.obs_shape)
         if goal is not None:
             goal = torch.as_tensor(goal)  # [*obs] or [*batch, *obs]; checked again per call
@@ -101,9 +94,6 @@ class LatentPlannerBase(TensorDictModuleBase):
         self.goal_weights_key, self.expected_steps_key = goal_weights_key, expected_steps_key
         self.predictions_key, self.iterations_key = predictions_key, iterations_key
         self.write_predictions = bool(write_predictions)
-        if max_decoder_rows is not None and max_decoder_rows < 1:
-            raise ValueError(f"max_decoder_rows must be >= 1 or None, got {max_decoder_rows}")
-        self.max_decoder_rows = max_decoder_rows
         self.in_keys = [observation_key, *self.state_keys, is_init_key]
         if goal is None:
             self.in_keys.append(goal_key)
@@ -111,6 +101,39 @@ class LatentPlannerBase(TensorDictModuleBase):
                          goal_weights_key, expected_steps_key, iterations_key]
         if self.write_predictions:
             self.out_keys.append(predictions_key)
+
+    # --- the settings of Eq. (6), held by self.free_energy ----------------------------------
+    @property
+    def horizon(self) -> int:
+        return self.free_energy.horizon
+
+    @horizon.setter
+    def horizon(self, value):
+        self.free_energy.horizon = value
+
+    @property
+    def goal_weight(self) -> float:
+        return self.free_energy.goal_weight
+
+    @goal_weight.setter
+    def goal_weight(self, value):
+        self.free_energy.goal_weight = value
+
+    @property
+    def keep_fraction(self) -> float:
+        return self.free_energy.keep_fraction
+
+    @keep_fraction.setter
+    def keep_fraction(self, value):
+        self.free_energy.keep_fraction = value
+
+    @property
+    def max_decoder_rows(self) -> int | None:
+        return self.free_energy.max_rows
+
+    @max_decoder_rows.setter
+    def max_decoder_rows(self, value):
+        self.free_energy.max_rows = value
 
     # --- inputs ---------------------------------------------------------------------------
     def _check_goal(self, goal, observation, batch_shape):
@@ -161,10 +184,8 @@ class LatentPlannerBase(TensorDictModuleBase):
         batch_shape, h, c, targets, is_init = self._inputs(tensordict)
         z, scale, goal_logits, iterations = self._candidates(h, c, targets, is_init)
         with torch.no_grad():
-            fe = plan_free_energy(self.world_model, h, c, targets, z, scale, goal_logits,
-                                  return_details=True, max_rows=self.max_decoder_rows,
-                                  goal_weight=self.goal_weight)
-            index = select_plan(fe.total, fe.goal_weights, self.keep_fraction)
+            fe = self.free_energy(h, c, targets, z, scale, goal_logits, return_details=True)
+            index = self.free_energy.select(fe)
             self._write(tensordict, batch_shape, z, fe, index, iterations)
         return tensordict
 
@@ -182,10 +203,8 @@ class LatentPlannerBase(TensorDictModuleBase):
         batch_shape, h, c, targets, is_init = self._inputs(tensordict)
         with torch.enable_grad():
             z, scale, goal_logits, _ = self._candidates(h, c, targets, is_init)
-        fe = plan_free_energy(self.world_model, h, c, targets, z, scale, goal_logits,
-                              return_details=True, max_rows=self.max_decoder_rows,
-                              goal_weight=self.goal_weight)
-        index = select_plan(fe.total, fe.goal_weights, self.keep_fraction)
+        fe = self.free_energy(h, c, targets, z, scale, goal_logits, return_details=True)
+        index = self.free_energy.select(fe)
         n_env, k = z.shape[:2]
         feature = self.world_model.rnn(z[:, :, 1].reshape(n_env * k, -1),
                                        fe.belief[0].reshape(n_env * k, -1),
@@ -220,9 +239,9 @@ class LatentPlannerBase(TensorDictModuleBase):
                    else is_init.reshape(n_env, -1).any(-1))
         keep = (~is_init).unsqueeze(-1).to(h.dtype)  # the carried state restarts each episode
         h, c = (h * keep).detach(), (c * keep).detach()
-        targets = plan_targets(
+        targets = self.free_energy.targets(
             observation_to_float(observation).reshape(n_env, *self.obs_shape).to(dtype),
-            goal.reshape(n_env, *self.obs_shape).to(dtype), self.horizon)
+            goal.reshape(n_env, *self.obs_shape).to(dtype))
         return batch_shape, h, c, targets, is_init
 
     def _write(self, tensordict, batch_shape, z, fe: PlanFreeEnergy, index, iterations):

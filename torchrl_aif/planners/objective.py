@@ -28,6 +28,7 @@ from torch.profiler import record_function
 from torchrl_aif.modules.world_model import VariationalRNN, gaussian_kl
 
 __all__ = [
+    "GoalFreeEnergy",
     "PlanFreeEnergy",
     "expected_steps",
     "plan_free_energy",
@@ -197,3 +198,97 @@ def select_plan(free_energy: torch.Tensor, goal_weights: torch.Tensor,
     steps = expected_steps(goal_weights).gather(-1, order)
     best = steps.argmin(-1, keepdim=True)  # first minimum: the lower free energy among ties
     return order.gather(-1, best).squeeze(-1)
+
+
+class GoalFreeEnergy:
+    """Eq. (6) with every knob in one place: the horizon ``N``, the goal weight ``beta``, the
+    selection rule's kept fraction and the decoder's batch size.
+
+    Both planners and the selection rule call this object, so each setting is read here only;
+    the planners' ``horizon``, ``goal_weight``, ``keep_fraction`` and ``max_decoder_rows``
+    attributes read and write it.
+
+    Args:
+        world_model (VariationalRNN): the (frozen) model.
+        horizon (int): ``N``, the future steps. Default: 8 (the paper's).
+        goal_weight (float): ``beta`` on the goal term; 1 is Eq. (6). Default: 1.
+        keep_fraction (float): :func:`select_plan`'s kept share of plans. Default: 0.5.
+        max_rows (int | None): most states per decoder call. Default: 512.
+
+    Examples:
+        >>> from torchrl_aif.modules import VariationalRNN
+        >>> wm = VariationalRNN.for_vectors(3, z_dim=2, hidden_size=8, embed_size=8, mlp_size=8)
+        >>> eq6 = GoalFreeEnergy(wm, horizon=4)
+        >>> targets = eq6.targets(torch.zeros(1, 3), torch.ones(1, 3))  # [E, 1, N + 1, 3]
+        >>> z = torch.zeros(1, 6, 5, 2)  # 6 candidate plans of z_{t-1} .. z_{t+3}
+        >>> fe = eq6(torch.zeros(1, 8), torch.zeros(1, 8), targets, z, None, torch.zeros(1, 6, 4))
+        >>> fe.total.shape, eq6.select(fe).shape
+        (torch.Size([1, 6]), torch.Size([1]))
+    """
+
+    def __init__(self, world_model: VariationalRNN, horizon: int = 8, goal_weight: float = 1.0,
+                 keep_fraction: float = 0.5, max_rows: int | None = 512):
+        self.world_model = world_model
+        self.horizon, self.goal_weight = horizon, goal_weight
+        self.keep_fraction, self.max_rows = keep_fraction, max_rows
+
+    # validated settings
+    @property
+    def horizon(self) -> int:
+        return self._horizon
+
+    @horizon.setter
+    def horizon(self, value):
+        if int(value) != value or value < 1:
+            raise ValueError(f"horizon must be an integer >= 1, got {value}")
+        self._horizon = int(value)
+
+    @property
+    def goal_weight(self) -> float:
+        return self._goal_weight
+
+    @goal_weight.setter
+    def goal_weight(self, value):
+        if not (math.isfinite(value) and value > 0):
+            raise ValueError(f"goal_weight must be a finite number > 0, got {value}")
+        self._goal_weight = float(value)
+
+    @property
+    def keep_fraction(self) -> float:
+        return self._keep_fraction
+
+    @keep_fraction.setter
+    def keep_fraction(self, value):
+        if not 0.0 < value <= 1.0:
+            raise ValueError(f"keep_fraction must lie in (0, 1], got {value}")
+        self._keep_fraction = float(value)
+
+    @property
+    def max_rows(self) -> int | None:
+        return self._max_rows
+
+    @max_rows.setter
+    def max_rows(self, value):
+        if value is not None and value < 1:
+            raise ValueError(f"max_decoder_rows must be >= 1 or None, got {value}")
+        self._max_rows = value
+
+    def targets(self, observation: torch.Tensor, goal: torch.Tensor) -> torch.Tensor:
+        """:func:`plan_targets` over this horizon."""
+        return plan_targets(observation, goal, self.horizon)
+
+    def __call__(self, h, c, targets, z, scale, goal_logits, return_details: bool = False,
+                 world_model: torch.nn.Module | None = None) -> PlanFreeEnergy:
+        """:func:`plan_free_energy` with this object's settings (``world_model``: another
+        instance of the model, such as one with detached weights)."""
+        return plan_free_energy(world_model or self.world_model, h, c, targets, z, scale,
+                                goal_logits, return_details=return_details,
+                                max_rows=self.max_rows, goal_weight=self.goal_weight)
+
+    def select(self, fe: PlanFreeEnergy) -> torch.Tensor:
+        """The chosen plan per env (:func:`select_plan` on ``fe``)."""
+        return select_plan(fe.total, fe.goal_weights, self.keep_fraction)
+
+    def __repr__(self) -> str:
+        return (f"GoalFreeEnergy(horizon={self.horizon}, goal_weight={self.goal_weight}, "
+                f"keep_fraction={self.keep_fraction}, max_rows={self.max_rows})")

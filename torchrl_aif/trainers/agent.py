@@ -12,7 +12,7 @@ from tensordict import TensorDictBase
 from torch import nn
 from torchrl.data import TensorDictReplayBuffer
 
-from torchrl_aif.data import BurnIn
+from torchrl_aif.data import BurnIn, SequenceReplayBuffer
 from torchrl_aif.modules import (
     QValueHead,
     TanhGaussianActorHead,
@@ -73,6 +73,11 @@ class JointUpdater:
 
     Gradients of the SAC losses flow into the whole RNN model (paper Sect. 2.3); the total loss
     is back-propagated once, clipped to ``max_grad_norm`` (``None`` disables clipping).
+
+    The burn-in is a transform of the replay buffer: a :class:`~torchrl_aif.data.BurnIn` is
+    appended to a :class:`~torchrl_aif.data.SequenceReplayBuffer` (unless it has one), so
+    ``replay_buffer.sample()`` gives burned-in slices; for another buffer it is called on each
+    sample.
     """
 
     def __init__(self, agent: HabitualAgent, replay_buffer: TensorDictReplayBuffer,
@@ -80,7 +85,13 @@ class JointUpdater:
                  device: str | torch.device = "cpu"):
         self.agent = agent
         self.replay_buffer = replay_buffer
-        self.burn_in = BurnIn(agent.world_model, replay_buffer)
+        self.burn_in = _find_burn_in(replay_buffer)
+        self._burn_in_on_sample = self.burn_in is None and not isinstance(
+            replay_buffer, SequenceReplayBuffer)
+        if self.burn_in is None:
+            self.burn_in = BurnIn(agent.world_model, replay_buffer)
+            if not self._burn_in_on_sample:
+                replay_buffer.append_transform(self.burn_in)
         self.optimizer = torch.optim.Adam(agent.model_parameters(), lr=lr)
         self.alpha_optimizer = torch.optim.Adam([agent.sac.log_alpha], lr=alpha_lr)
         self.max_grad_norm = max_grad_norm
@@ -88,8 +99,10 @@ class JointUpdater:
         self.updates = 0
 
     def sample(self) -> TensorDictBase:
-        batch = self.replay_buffer.sample().to(self.device)
-        return self.burn_in(batch)
+        batch = self.replay_buffer.sample()
+        if self._burn_in_on_sample:
+            batch = self.burn_in(batch)
+        return batch.to(self.device)
 
     def step(self, batch: TensorDictBase | None = None) -> dict[str, float]:
         batch = self.sample() if batch is None else batch
@@ -122,3 +135,13 @@ class JointUpdater:
         self.updates = state["updates"]
         self.burn_in.burned_rows = state["burn_in"]["burned_rows"]
         self.burn_in.dropped_rows = state["burn_in"].get("dropped_rows", 0)
+
+
+def _find_burn_in(replay_buffer) -> BurnIn | None:
+    """The :class:`BurnIn` among the buffer's transforms, if any."""
+    transforms = getattr(getattr(replay_buffer, "_transform", None), "transforms", None) or []
+    for t in transforms:
+        fn = getattr(t, "func", t)
+        if isinstance(fn, BurnIn):
+            return fn
+    return None

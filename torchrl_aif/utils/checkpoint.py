@@ -17,15 +17,31 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import random
 import shutil
 import warnings
 from pathlib import Path
 
+import numpy as np
 import torch
 
-__all__ = ["CheckpointError", "CheckpointManager", "load_replay", "save_replay"]
+__all__ = ["CheckpointError", "CheckpointManager", "load_replay", "rng_state", "save_replay",
+           "set_rng_state"]
 
 MANIFEST = "manifest.json"
+
+
+def rng_state() -> dict:
+    """The torch, numpy and python random states (what a resumed run restores)."""
+    return {"torch": torch.get_rng_state(), "numpy": np.random.get_state(),
+            "python": random.getstate()}
+
+
+def set_rng_state(state: dict) -> None:
+    """Restore :func:`rng_state`'s states."""
+    torch.set_rng_state(state["torch"])
+    np.random.set_state(state["numpy"])
+    random.setstate(state["python"])
 
 
 class CheckpointError(RuntimeError):

@@ -1,0 +1,54 @@
+"""The planner's settings as one typed config section, and the planner they build.
+
+``recipes/maze_goal_directed.py`` exposes :class:`PlannerConfig` as its ``planner.*`` keys; the
+scripts that inspect plans build the same planner from it.
+
+    >>> from torchrl_aif.modules import VariationalRNN
+    >>> planner = make_planner(VariationalRNN.for_vectors(3), PlannerConfig(iterations=10))
+    >>> type(planner).__name__, planner.iterations, planner.horizon
+    ('ActiveInferencePlanner', 10, 8)
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Literal
+
+from torchrl_aif.planners.active_inference import ActiveInferencePlanner
+from torchrl_aif.planners.cem import CEMLatentPlanner
+
+__all__ = ["PlannerConfig", "make_planner"]
+
+
+@dataclass(frozen=True)
+class PlannerConfig:
+    mode: Literal["gradient", "cem"] = "gradient"
+    iterations: int = 1000  # the paper's; CEM: generations
+    num_candidates: int = 16  # the paper's; CEM: population
+    horizon: int = 8
+    lr: float = 0.005
+    decay: float = 0.9
+    warm_start: bool = False
+    early_stop: bool = False
+    early_stop_window: int = 50
+    early_stop_rtol: float = 1e-3
+    prior_init_fraction: float = 0.0  # share of candidates started at the habitual plan
+    goal_weight: float = 1.0  # beta on the goal term of F; 1 is Eq. (6)
+    num_elites: int = 32  # CEM only
+    compile: bool = False
+
+
+def make_planner(world_model, p: PlannerConfig, goal_key="goal_observation"):
+    """The gradient (error-regression) planner, or CEM with ``p.mode="cem"``."""
+    if p.mode == "cem":
+        return CEMLatentPlanner(world_model, horizon=p.horizon, population=p.num_candidates,
+                                num_elites=p.num_elites, generations=p.iterations,
+                                goal_weight=p.goal_weight, goal_key=goal_key)
+    return ActiveInferencePlanner(world_model, horizon=p.horizon,
+                                  num_candidates=p.num_candidates, iterations=p.iterations,
+                                  lr=p.lr, decay=p.decay, warm_start=p.warm_start,
+                                  early_stop=p.early_stop, early_stop_window=p.early_stop_window,
+                                  early_stop_rtol=p.early_stop_rtol,
+                                  prior_init_fraction=p.prior_init_fraction,
+                                  goal_weight=p.goal_weight, compile=p.compile,
+                                  goal_key=goal_key)

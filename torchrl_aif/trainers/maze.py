@@ -1,0 +1,278 @@
+"""The maze experiment's training configuration and builders, shared by its recipes.
+
+``recipes/maze_sac_vrnn.py`` trains with them; ``recipes/maze_goal_directed.py``,
+``scripts/release_agent.py`` and ``scripts/planner_candidates.py`` read a saved run (its
+``config.json`` is a :class:`Config`) and rebuild its agent with them. One definition of the
+configuration, so a saved run always reads back the way it was written.
+
+    >>> cfg = parse_config(["preset=smoke", "seed=3"])
+    >>> cfg.seed, cfg.collector.total_frames, cfg.model.hidden_size
+    (3, 300, 32)
+    >>> try:
+    ...     parse_config(["optim.gama=0.9"])
+    ... except ConfigError as err:
+    ...     print(str(err).split(" (")[0])
+    unknown config key 'optim.gama'
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Literal
+
+from torchrl_aif.envs import MazeLayout, make_maze_env
+from torchrl_aif.modules import VariationalRNN, make_state_primer
+from torchrl_aif.trainers.agent import HabitualAgent
+from torchrl_aif.utils import CheckpointManager, apply_overrides, config_from_dict
+from torchrl_aif.utils.checkpoint import rng_state
+from torchrl_aif.utils.config import ConfigError, check_device, finite, require
+
+__all__ = ["FIXED_ON_RESUME", "PRESETS", "CollectorConfig", "Config", "EvalConfig",
+           "ModelConfig", "OptimConfig", "ReplayConfig", "load_agent_file", "load_layout",
+           "load_run", "make_agent", "make_env", "make_eval_env", "parse_config", "run_layout",
+           "save_checkpoint", "validate_config"]
+
+
+# --- configuration: the paper's values as defaults ------------------------------------------
+@dataclass(frozen=True)
+class ModelConfig:
+    z_dim: int = 16  # not given by the paper; see README "Design decisions"
+    hidden_size: int = 256  # LSTM size, the authors' habit
+    embed_size: int = 256  # conv encoder output
+    mlp_size: int = 256  # prior / posterior MLP width
+    sac_hidden: tuple[int, ...] = (256, 256)  # Haarnoja et al. (2019)
+    kl_weight: float = 1.0  # free energy, Eq. (5)
+    # latent steering (README "Design decisions"); the defaults are the original method
+    rl_latent: Literal["prior", "acting", "hybrid"] = "prior"  # RL state: prior z, acting z, both
+    consistency_weight: float = 0.0  # actor on the posterior branch reproduces the taken action
+    score_last_frame: bool = False  # the free energy also scores each slice's last next frame
+
+
+@dataclass(frozen=True)
+class OptimConfig:
+    lr: float = 3e-4  # Adam, A.2.2
+    alpha_lr: float = 3e-4
+    gamma: float = 0.8  # A.2.2
+    tau: float = 0.005  # Polyak factor of the target V (Haarnoja et al.)
+    init_alpha: float = 1.0
+    max_grad_norm: float | None = 100.0  # global-norm clip of the joint gradient; none = off
+
+
+@dataclass(frozen=True)
+class CollectorConfig:
+    total_frames: int = 300_000
+    random_frames: int = 10_000  # exploration with the untrained policy before any update
+    frames_per_batch: int = 30
+    update_every: int = 3  # one world-model + one SAC step every 3 env steps (A.2.2)
+    ou_theta: float = 0.3  # motor noise inverse time-scale (A.2.2)
+
+
+@dataclass(frozen=True)
+class ReplayConfig:
+    max_episodes: int = 2500  # A.2.2
+    num_slices: int = 8
+    slice_len: int = 16
+    on_disk: bool = False  # memory-mapped storage in the run directory
+
+
+@dataclass(frozen=True)
+class EvalConfig:
+    every_frames: int = 10_000
+    episodes: int = 20
+    final_episodes: int = 100
+    seed: int = 10_000
+
+
+@dataclass(frozen=True)
+class Config:
+    preset: str = "paper"
+    seed: int = 0
+    device: str = "cpu"
+    num_threads: int = 1  # torch CPU threads; 1 avoids OpenMP spin on small, busy CPUs
+    run_dir: str | None = None  # default: runs/maze_sac_vrnn/<preset>-seed<seed>
+    resume: str | None = None  # a run directory to continue from its last checkpoint
+    overwrite: bool = False  # start afresh in a run_dir holding a run (the old one moved aside)
+    logger: Literal["wandb", "csv", "none"] = "wandb"
+    wandb_project: str = "torchrl_aif"
+    checkpoint_every: int = 20_000
+    layout: str = "paper"  # the maze: "paper" or a MazeLayout JSON file (MazeLayout.to_json)
+    max_steps: int | None = None  # episode time limit; default: the layout's (40 for paper)
+    progress: bool = True
+    model: ModelConfig = field(default_factory=ModelConfig)
+    optim: OptimConfig = field(default_factory=OptimConfig)
+    collector: CollectorConfig = field(default_factory=CollectorConfig)
+    replay: ReplayConfig = field(default_factory=ReplayConfig)
+    eval: EvalConfig = field(default_factory=EvalConfig)
+
+
+PRESETS = {
+    "paper": [],
+    # The latent-steering method (README "Design decisions"): the RL state from the acting z,
+    # the actor on the posterior branch reproduces the taken action, the terminal frame scored.
+    "steer": ["model.rl_latent=acting", "model.consistency_weight=10",
+              "model.score_last_frame=true"],
+    # The whole pipeline in well under 2 minutes on 2 CPU cores (tests use it).
+    "smoke": ["collector.total_frames=300", "collector.random_frames=90",
+              "collector.frames_per_batch=30", "eval.every_frames=150", "eval.episodes=2",
+              "eval.final_episodes=4", "checkpoint_every=150", "model.z_dim=4",
+              "model.hidden_size=32", "model.embed_size=32", "model.mlp_size=32",
+              "model.sac_hidden=(32,32)", "replay.max_episodes=50"],
+}
+
+
+#: What a resumed run cannot change: the networks' shapes and the buffer's capacity.
+FIXED_ON_RESUME = ("model", "replay.max_episodes", "replay.on_disk", "max_steps", "layout")
+
+
+def parse_config(argv: list[str]) -> Config:
+    presets = [a.split("=", 1)[1] for a in argv if a.startswith("preset=")]
+    preset = presets[-1] if presets else "paper"
+    if preset not in PRESETS:
+        raise ConfigError(f"unknown preset {preset!r} (known: {sorted(PRESETS)})")
+    resume = [a.split("=", 1)[1] for a in argv if a.startswith("resume=")]
+    if resume:  # a resumed run keeps its saved configuration, plus explicit overrides
+        path = Path(resume[-1]) / "config.json"
+        if not path.exists():
+            raise ConfigError(f"resume={resume[-1]}: no run there ({path} does not exist)")
+        try:
+            saved = config_from_dict(Config, json.loads(path.read_text()))
+        except (json.JSONDecodeError, TypeError) as err:
+            raise ConfigError(f"resume={resume[-1]}: {path} is damaged ({err})") from None
+        rest = [a for a in argv if not a.startswith(("resume=", "preset=", "run_dir="))]
+        cfg = apply_overrides(saved, rest)
+        for key in FIXED_ON_RESUME:
+            old, new = _get(saved, key), _get(cfg, key)
+            if old != new:
+                raise ConfigError(f"{key} cannot change on resume (saved {old!r}, asked "
+                                  f"{new!r}): start a new run for it")
+        return dataclasses.replace(cfg, resume=resume[-1], run_dir=resume[-1])
+    return apply_overrides(Config(), PRESETS[preset] + list(argv))
+
+
+def _get(cfg, dotted: str):
+    for part in dotted.split("."):
+        cfg = getattr(cfg, part)
+    return cfg
+
+
+def validate_config(cfg: Config) -> Config:
+    """Every value in range, the device present; raises ``ConfigError`` naming the key."""
+    c, r, m, o, e = cfg.collector, cfg.replay, cfg.model, cfg.optim, cfg.eval
+    positive_ints = {
+        "collector.total_frames": c.total_frames, "collector.frames_per_batch":
+        c.frames_per_batch, "collector.update_every": c.update_every, "checkpoint_every":
+        cfg.checkpoint_every, "eval.every_frames": e.every_frames, "eval.episodes": e.episodes,
+        "eval.final_episodes": e.final_episodes, "replay.max_episodes": r.max_episodes,
+        "replay.num_slices": r.num_slices, "replay.slice_len": r.slice_len, "model.z_dim":
+        m.z_dim, "model.hidden_size": m.hidden_size, "model.embed_size": m.embed_size,
+        "model.mlp_size": m.mlp_size, "num_threads": cfg.num_threads}
+    for key, v in positive_ints.items():
+        require(v >= 1, key, v, "an integer >= 1")
+    require(cfg.max_steps is None or cfg.max_steps >= 1, "max_steps", cfg.max_steps,
+            "an integer >= 1, or none for the layout's")
+    load_layout(cfg)
+    require(c.random_frames >= 0, "collector.random_frames", c.random_frames, "an integer >= 0")
+    require(c.frames_per_batch % c.update_every == 0, "collector.frames_per_batch",
+            c.frames_per_batch, f"a multiple of collector.update_every ({c.update_every})")
+    require(len(m.sac_hidden) >= 1 and min(m.sac_hidden) >= 1, "model.sac_hidden",
+            m.sac_hidden, "one or more widths >= 1")
+    for key, v in {"optim.lr": o.lr, "optim.alpha_lr": o.alpha_lr,
+                   "optim.init_alpha": o.init_alpha}.items():
+        require(finite(v) and v > 0, key, v, "a finite number > 0")
+    require(finite(o.gamma) and 0 <= o.gamma < 1, "optim.gamma", o.gamma, "0 <= gamma < 1")
+    require(finite(o.tau) and 0 < o.tau <= 1, "optim.tau", o.tau, "0 < tau <= 1")
+    require(o.max_grad_norm is None or (finite(o.max_grad_norm) and o.max_grad_norm > 0),
+            "optim.max_grad_norm", o.max_grad_norm, "a finite number > 0, or none")
+    require(finite(c.ou_theta) and 0 < c.ou_theta <= 1, "collector.ou_theta", c.ou_theta,
+            "0 < theta <= 1")
+    require(finite(m.kl_weight) and m.kl_weight >= 0, "model.kl_weight", m.kl_weight,
+            "a finite number >= 0")
+    require(finite(m.consistency_weight) and m.consistency_weight >= 0,
+            "model.consistency_weight", m.consistency_weight, "a finite number >= 0")
+    check_device("device", cfg.device)
+    return cfg
+
+
+# --- builders ------------------------------------------------------------------------------
+def load_layout(cfg: Config) -> MazeLayout:
+    """The run's maze: ``layout=`` (paper or a file) with ``max_steps=`` if given."""
+    try:
+        return MazeLayout.load(cfg.layout, cfg.max_steps)
+    except (OSError, ValueError) as err:
+        raise ConfigError(f"layout={cfg.layout}: {err}") from None
+
+
+def make_env(cfg: Config, seed: int, layout: MazeLayout):
+    """The maze with ``InitTracker`` and ``StepCounter``; the policy's primer is appended by
+    the collector (``auto_register_policy_transforms``) or, for evaluation, by the caller."""
+    env = make_maze_env(layout=layout)
+    env.set_seed(seed)
+    return env
+
+
+def make_agent(cfg: Config, env) -> HabitualAgent:
+    """World model and SAC heads for ``env``'s observation and action specs."""
+    m, o = cfg.model, cfg.optim
+    obs_shape = env.observation_spec["observation"].shape
+    action = env.action_spec
+    world_model = VariationalRNN.for_pixels(obs_shape, z_dim=m.z_dim, hidden_size=m.hidden_size,
+                                            embed_size=m.embed_size, mlp_size=m.mlp_size)
+    return HabitualAgent(world_model, action_dim=action.shape[-1],
+                         action_high=float(action.space.high.max()), gamma=o.gamma,
+                         hidden=m.sac_hidden, ou_theta=cfg.collector.ou_theta,
+                         kl_weight=m.kl_weight, tau=o.tau, init_alpha=o.init_alpha,
+                         rl_latent=m.rl_latent, consistency_weight=m.consistency_weight,
+                         score_last_next=m.score_last_frame).to(cfg.device)
+
+
+def run_layout(run_dir: Path, train_cfg) -> MazeLayout:
+    """The layout a run was trained in: its ``layout.json`` (runs before it: the paper's)."""
+    if (run_dir / "layout.json").exists():
+        return MazeLayout.from_json(run_dir / "layout.json")
+    return MazeLayout.load("paper", train_cfg.max_steps)
+
+
+def load_run(run_dir: Path):
+    train_cfg = config_from_dict(Config, json.loads((run_dir / "config.json").read_text()))
+    env = make_eval_env(train_cfg, run_layout(run_dir, train_cfg))
+    agent = make_agent(train_cfg, env)
+    state = CheckpointManager(run_dir).load()
+    agent.load_state_dict(state["agent"])
+    agent.eval()
+    return train_cfg, agent, env, state["counters"]["frames"]
+
+
+def load_agent_file(path: Path):
+    """A released agent (``scripts/release_agent.py``): world model and actor, no run dir."""
+    from torchrl_aif.trainers import load_released_agent
+
+    holder = {}
+
+    def build(config: dict, state_layout: dict | None):
+        holder["cfg"] = config_from_dict(Config, config)
+        layout = (MazeLayout.from_dict(state_layout) if state_layout else
+                  MazeLayout.load("paper", holder["cfg"].max_steps))
+        holder["env"] = make_eval_env(holder["cfg"], layout)
+        return make_agent(holder["cfg"], holder["env"])
+
+    agent, _, card = load_released_agent(path, build)
+    return holder["cfg"], agent, holder["env"], card.get("frames")
+
+
+def make_eval_env(train_cfg, layout: MazeLayout):
+    env = make_maze_env(layout=layout, goal_observation=True)
+    env.append_transform(make_state_primer(train_cfg.model.hidden_size,
+                                           env.action_spec.shape[-1]))
+    return env
+
+
+def save_checkpoint(checkpoints, updater, replay_buffer, counters, history, layout):
+    traj = replay_buffer.storage[: len(replay_buffer)].get(("collector", "traj_ids"))
+    counters = {**counters, "traj_offset": int(traj.max()) + 1}
+    state = {"agent": updater.agent.state_dict(), "updater": updater.state_dict(),
+             "counters": counters, "history": history, "rng": rng_state(),
+             "layout": layout.to_dict(), "layout_fingerprint": layout.fingerprint()}
+    checkpoints.save(f"frames_{counters['frames']:09d}", state, replay_buffer)
