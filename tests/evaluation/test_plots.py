@@ -36,3 +36,24 @@ def test_trajectory_figure_marks_the_collision_steps_in_red(tmp_path):
 
     assert red_pixels([]) == 0  # no wall or obstacle is drawn pure red
     assert red_pixels([0, 1]) > 4
+
+
+def test_any_env_plots_through_a_drawing_callable_called_once_per_panel(tmp_path):
+    import pytest
+
+    from torchrl_aif.envs.point_mass import PointMassEnv
+
+    env = PointMassEnv()
+    calls = []
+
+    def draw(ax, goal_index):
+        calls.append(goal_index)
+        return env.draw(ax, goal_index)
+
+    rec = EpisodeRecord(goal_index=1, success=True, steps=2, collisions=0, episode_return=10.0,
+                        first_goal=1, positions=[[0, 0], [-0.4, 0.4], [-0.8, 0.8]])
+    path = plot_trajectories(draw, {"habitual": [rec], "goal-directed": [rec]},
+                             tmp_path / "pm.png", goal_names=["south-east", "north-west"])
+    assert calls == [0, 1, 0, 1] and mpimg.imread(path).shape[0] > 300
+    with pytest.raises(ValueError, match="goal_names"):
+        plot_trajectories(draw, {"habitual": [rec]}, tmp_path / "x.png")

@@ -3,15 +3,13 @@
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 
 import matplotlib
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
-
-from torchrl_aif.envs.layout import MazeLayout, draw_layout  # noqa: E402
 
 __all__ = ["bin_curves", "plot_learning_curve", "plot_trajectories", "save_figure"]
 
@@ -73,7 +71,7 @@ def plot_learning_curve(runs: Sequence[Sequence[tuple[float, float]]], path, *,
     return save_figure(fig, path)
 
 
-def plot_trajectories(background: MazeLayout | Callable, rows: dict[str, Sequence], path, *,
+def plot_trajectories(background, rows: dict[str, Sequence], path, *,
                       goal_names: Sequence[str] | None = None, max_per_panel: int = 10):
     """Top-down trajectories, one row per behaviour and one column per effective goal (3c).
 
@@ -84,16 +82,18 @@ def plot_trajectories(background: MazeLayout | Callable, rows: dict[str, Sequenc
     ``goal_index`` and ``success``; red crosses mark where the steps listed in a record's
     ``collision_steps``, if it has them, ended).
     """
-    if isinstance(background, MazeLayout):
+    if callable(background):
+        if goal_names is None:
+            raise ValueError("a drawing callable as background needs goal_names=")
+        goals, draw = list(goal_names), background
+    else:  # a maze layout: drawn by the layout module (geometry only, no simulator)
+        from torchrl_aif.envs.layout import draw_layout
+
         layout = background
         goals = layout.goal_names
 
         def draw(ax, g):
             draw_layout(ax, layout, effective_goal=g, labels=False)
-    else:
-        if goal_names is None:
-            raise ValueError("a drawing callable as background needs goal_names=")
-        goals, draw = list(goal_names), background
     fig, axes = plt.subplots(len(rows), len(goals), figsize=(3.6 * len(goals), 3.6 * len(rows)),
                              squeeze=False)
     for i, (label, records) in enumerate(rows.items()):
