@@ -16,6 +16,7 @@ from tensordict.utils import NestedKey
 
 from torchrl_aif.modules.world_model import VariationalRNN, observation_to_float
 from torchrl_aif.planners.objective import GoalFreeEnergy, PlanFreeEnergy, expected_steps
+from torchrl_aif.utils.attributes import Forwarded
 
 __all__ = ["LatentPlannerBase"]
 
@@ -103,37 +104,10 @@ class LatentPlannerBase(TensorDictModuleBase):
             self.out_keys.append(predictions_key)
 
     # --- the settings of Eq. (6), held by self.free_energy ----------------------------------
-    @property
-    def horizon(self) -> int:
-        return self.free_energy.horizon
-
-    @horizon.setter
-    def horizon(self, value):
-        self.free_energy.horizon = value
-
-    @property
-    def goal_weight(self) -> float:
-        return self.free_energy.goal_weight
-
-    @goal_weight.setter
-    def goal_weight(self, value):
-        self.free_energy.goal_weight = value
-
-    @property
-    def keep_fraction(self) -> float:
-        return self.free_energy.keep_fraction
-
-    @keep_fraction.setter
-    def keep_fraction(self, value):
-        self.free_energy.keep_fraction = value
-
-    @property
-    def max_decoder_rows(self) -> int | None:
-        return self.free_energy.max_rows
-
-    @max_decoder_rows.setter
-    def max_decoder_rows(self, value):
-        self.free_energy.max_rows = value
+    horizon = Forwarded("free_energy")
+    goal_weight = Forwarded("free_energy")
+    keep_fraction = Forwarded("free_energy")
+    max_decoder_rows = Forwarded("free_energy", "max_rows")
 
     # --- inputs ---------------------------------------------------------------------------
     def _check_goal(self, goal, observation, batch_shape):

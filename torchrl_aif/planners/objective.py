@@ -26,6 +26,7 @@ import torch
 from torch.profiler import record_function
 
 from torchrl_aif.modules.world_model import VariationalRNN, gaussian_kl
+from torchrl_aif.utils.attributes import Validated
 
 __all__ = [
     "GoalFreeEnergy",
@@ -232,46 +233,12 @@ class GoalFreeEnergy:
         self.horizon, self.goal_weight = horizon, goal_weight
         self.keep_fraction, self.max_rows = keep_fraction, max_rows
 
-    # validated settings
-    @property
-    def horizon(self) -> int:
-        return self._horizon
-
-    @horizon.setter
-    def horizon(self, value):
-        if int(value) != value or value < 1:
-            raise ValueError(f"horizon must be an integer >= 1, got {value}")
-        self._horizon = int(value)
-
-    @property
-    def goal_weight(self) -> float:
-        return self._goal_weight
-
-    @goal_weight.setter
-    def goal_weight(self, value):
-        if not (math.isfinite(value) and value > 0):
-            raise ValueError(f"goal_weight must be a finite number > 0, got {value}")
-        self._goal_weight = float(value)
-
-    @property
-    def keep_fraction(self) -> float:
-        return self._keep_fraction
-
-    @keep_fraction.setter
-    def keep_fraction(self, value):
-        if not 0.0 < value <= 1.0:
-            raise ValueError(f"keep_fraction must lie in (0, 1], got {value}")
-        self._keep_fraction = float(value)
-
-    @property
-    def max_rows(self) -> int | None:
-        return self._max_rows
-
-    @max_rows.setter
-    def max_rows(self, value):
-        if value is not None and value < 1:
-            raise ValueError(f"max_decoder_rows must be >= 1 or None, got {value}")
-        self._max_rows = value
+    # validated settings (a bad value fails when set, naming the setting)
+    horizon = Validated(int, lambda v: v >= 1, "an integer >= 1")
+    goal_weight = Validated(float, lambda v: math.isfinite(v) and v > 0, "a finite number > 0")
+    keep_fraction = Validated(float, lambda v: 0.0 < v <= 1.0, "in (0, 1]")
+    max_rows = Validated(int, lambda v: v >= 1, "an integer >= 1 or None", optional=True,
+                         name="max_decoder_rows")
 
     def targets(self, observation: torch.Tensor, goal: torch.Tensor) -> torch.Tensor:
         """:func:`plan_targets` over this horizon."""
