@@ -18,6 +18,7 @@ from torch.profiler import record_function
 from torchrl_aif.modules.world_model import VariationalRNN
 from torchrl_aif.planners.common import LatentPlannerBase
 from torchrl_aif.planners.objective import GoalFreeEnergy
+from torchrl_aif.utils.attributes import Validated
 
 __all__ = ["ActiveInferencePlanner", "LatentPlannerBase"]  # the base re-exported from common
 
@@ -195,6 +196,10 @@ class ActiveInferencePlanner(LatentPlannerBase):
         True
     """
 
+    num_candidates = Validated.positive_int()
+    iterations = Validated.positive_int()
+    early_stop_window = Validated.positive_int()
+
     def __init__(
         self,
         world_model: VariationalRNN,
@@ -220,13 +225,9 @@ class ActiveInferencePlanner(LatentPlannerBase):
     ):
         super().__init__(world_model, horizon=horizon, keep_fraction=keep_fraction,
                          goal_weight=goal_weight, **keys)
-        for name, value in (("num_candidates", num_candidates), ("iterations", iterations),
-                            ("early_stop_window", early_stop_window)):
-            if int(value) != value or value < 1:
-                raise ValueError(f"{name} must be an integer >= 1, got {value}")
         if not (math.isfinite(lr) and lr > 0) or not 0.0 <= decay < 1.0:
             raise ValueError(f"need lr > 0 and decay in [0, 1), got lr={lr}, decay={decay}")
-        self.num_candidates, self.iterations = int(num_candidates), int(iterations)
+        self.num_candidates, self.iterations = num_candidates, iterations
         self.lr, self.decay, self.eps = float(lr), float(decay), float(eps)
         self.init_mu_std, self.init_sigma_mean = float(init_mu_std), float(init_sigma_mean)
         self.init_sigma_std = float(init_sigma_std)
@@ -236,7 +237,7 @@ class ActiveInferencePlanner(LatentPlannerBase):
         self.prior_init_fraction, self.prior_init_std = (float(prior_init_fraction),
                                                          float(prior_init_std))
         self.warm_start, self.early_stop = bool(warm_start), bool(early_stop)
-        self.early_stop_window, self.early_stop_rtol = int(early_stop_window), early_stop_rtol
+        self.early_stop_window, self.early_stop_rtol = early_stop_window, early_stop_rtol
         # not a registered submodule: the world model's weights appear once in state_dict()
         self.__dict__["objective"] = _PlanObjective(world_model, self.free_energy)
         self.compile = bool(compile)

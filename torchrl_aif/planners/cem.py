@@ -6,6 +6,7 @@ import torch
 
 from torchrl_aif.modules.world_model import VariationalRNN
 from torchrl_aif.planners.common import LatentPlannerBase
+from torchrl_aif.utils.attributes import Validated
 
 __all__ = ["CEMLatentPlanner"]
 
@@ -66,6 +67,10 @@ class CEMLatentPlanner(LatentPlannerBase):
         torch.Size([2])
     """
 
+    population = Validated.positive_int()
+    num_elites = Validated.positive_int()
+    generations = Validated.positive_int()
+
     def __init__(
         self,
         world_model: VariationalRNN,
@@ -84,17 +89,13 @@ class CEMLatentPlanner(LatentPlannerBase):
     ):
         super().__init__(world_model, horizon=horizon, keep_fraction=keep_fraction,
                          goal_weight=goal_weight, **keys)
-        for name, value in (("population", population), ("num_elites", num_elites),
-                            ("generations", generations)):
-            if int(value) != value or value < 1:
-                raise ValueError(f"{name} must be an integer >= 1, got {value}")
+        self.population, self.num_elites = population, num_elites
+        self.generations = generations
         if num_elites > population:
             raise ValueError(f"num_elites ({num_elites}) must not exceed population "
                              f"({population})")
         if not 0.0 <= smoothing < 1.0:
             raise ValueError(f"smoothing must lie in [0, 1), got {smoothing}")
-        self.population, self.num_elites = int(population), int(num_elites)
-        self.generations = int(generations)
         self.init_std, self.init_logit_std = float(init_std), float(init_logit_std)
         self.min_std, self.smoothing = float(min_std), float(smoothing)
         self.early_stop = bool(early_stop)

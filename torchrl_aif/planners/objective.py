@@ -234,11 +234,10 @@ class GoalFreeEnergy:
         self.keep_fraction, self.max_rows = keep_fraction, max_rows
 
     # validated settings (a bad value fails when set, naming the setting)
-    horizon = Validated(int, lambda v: v >= 1, "an integer >= 1")
+    horizon = Validated.positive_int()
     goal_weight = Validated(float, lambda v: math.isfinite(v) and v > 0, "a finite number > 0")
     keep_fraction = Validated(float, lambda v: 0.0 < v <= 1.0, "in (0, 1]")
-    max_rows = Validated(int, lambda v: v >= 1, "an integer >= 1 or None", optional=True,
-                         name="max_decoder_rows")
+    max_rows = Validated.positive_int(optional=True, name="max_decoder_rows")
 
     def targets(self, observation: torch.Tensor, goal: torch.Tensor) -> torch.Tensor:
         """:func:`plan_targets` over this horizon."""

@@ -6,7 +6,7 @@ Eq. (6)'s knobs in their :class:`~torchrl_aif.planners.objective.GoalFreeEnergy`
 it is set, with its name in the message, not later inside a loss.
 
     >>> class Settings:
-    ...     horizon = Validated(int, lambda v: v >= 1, "an integer >= 1")
+    ...     horizon = Validated.positive_int()
     >>> class Planner:
     ...     horizon = Forwarded("settings")
     ...     def __init__(self):
@@ -57,6 +57,12 @@ class Validated:
                  requirement: str, optional: bool = False, name: str | None = None):
         self.convert, self.check, self.requirement = convert, check, requirement
         self.optional, self.name = optional, name
+
+    @classmethod
+    def positive_int(cls, optional: bool = False, name: str | None = None) -> Validated:
+        """An integer >= 1 (or ``None`` where ``optional``)."""
+        return cls(int, lambda v: v >= 1, "an integer >= 1" + " or None" * optional,
+                   optional=optional, name=name)
 
     def __set_name__(self, owner, attr: str) -> None:
         self.attr = attr
