@@ -60,6 +60,7 @@ class Config:
     episodes: int = 50
     seed: int = 20_000
     skip_habitual: bool = False
+    skip_goal_directed: bool = False  # the habitual rows only (cheap: no planning)
     overwrite: bool = False  # discard an interrupted evaluation with other settings in out_dir
     num_threads: int = 1
     planner: PlannerConfig = field(default_factory=PlannerConfig)
@@ -140,6 +141,9 @@ def main(argv):
     torch.set_num_threads(cfg.num_threads)
     if cfg.episodes < 1:
         raise ConfigError(f"episodes={cfg.episodes} is out of range: expected an integer >= 1")
+    if cfg.skip_habitual and cfg.skip_goal_directed:
+        raise ConfigError("skip_habitual=true and skip_goal_directed=true leave nothing to "
+                          "evaluate")
     if cfg.agent:
         run_dir = Path(cfg.agent)
         if not run_dir.exists():
@@ -187,25 +191,31 @@ def main(argv):
                                            on_episode=save("habitual"), torch_seed=cfg.seed)
         results["habitual"], rows["habitual"] = summary, records
         print("habitual:", json.dumps(json_safe(summary)))
-    t0 = time.perf_counter()
-    summary, records = evaluate_policy(env, agent.policy(planner), cfg.episodes, cfg.seed,
-                                       progress="goal-directed", done=done["goal_directed"],
-                                       on_episode=save("goal_directed"), torch_seed=cfg.seed)
-    results["goal_directed"], rows["goal-directed"] = summary, records
-    results["goal_directed_wall_seconds"] = time.perf_counter() - t0
-    print("goal-directed:", json.dumps(json_safe(summary)))
+    if not cfg.skip_goal_directed:
+        t0 = time.perf_counter()
+        summary, records = evaluate_policy(env, agent.policy(planner), cfg.episodes, cfg.seed,
+                                           progress="goal-directed",
+                                           done=done["goal_directed"],
+                                           on_episode=save("goal_directed"),
+                                           torch_seed=cfg.seed)
+        results["goal_directed"], rows["goal-directed"] = summary, records
+        results["goal_directed_wall_seconds"] = time.perf_counter() - t0
+        print("goal-directed:", json.dumps(json_safe(summary)))
     (out_dir / "goal_directed.json").write_text(json.dumps(json_safe({
         **results, "records": {k: records_to_json(v) for k, v in rows.items()}}), indent=2))
     plot_trajectories(layout, rows, out_dir / "fig3c_trajectories.png")
-    # One more goal-directed episode, kept whole, for the predictions figure.
-    env.set_seed(cfg.seed)
-    with set_exploration_type(ExplorationType.DETERMINISTIC), torch.no_grad():
-        rollout = env.rollout(layout.max_steps, agent.policy(planner),
-                              break_when_any_done=True)
-    plot_predictions(rollout, out_dir / "fig3d_predictions.png")
-    example = episode_record(rollout)
-    print(f"example episode: success {example.success} in {example.steps} steps; figures in "
-          f"{out_dir}")
+    if not cfg.skip_goal_directed:
+        # One more goal-directed episode, kept whole, for the predictions figure.
+        env.set_seed(cfg.seed)
+        with set_exploration_type(ExplorationType.DETERMINISTIC), torch.no_grad():
+            rollout = env.rollout(layout.max_steps, agent.policy(planner),
+                                  break_when_any_done=True)
+        plot_predictions(rollout, out_dir / "fig3d_predictions.png")
+        example = episode_record(rollout)
+        print(f"example episode: success {example.success} in {example.steps} steps; figures "
+              f"in {out_dir}")
+    else:
+        print(f"figure in {out_dir}")
     env.close()
     return results
 

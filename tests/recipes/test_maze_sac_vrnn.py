@@ -107,6 +107,21 @@ def test_smoke_preset_runs_end_to_end_and_writes_its_outputs(tmp_path):
     out = subprocess.run(gd[:-1] + [f"out_dir={out_dir}", "seed=5"], capture_output=True,
                          text=True, timeout=300, env=ENV, cwd=ROOT)
     assert out.returncode == 2 and "other settings" in out.stderr
+    # the habitual rows alone (no planning), e.g. for many test episodes
+    hab_dir = tmp_path / "habitual_only"
+    out = subprocess.run(gd[:3] + ["episodes=3", "skip_goal_directed=true",
+                                   f"out_dir={hab_dir}"],
+                         capture_output=True, text=True, timeout=300, env=ENV, cwd=ROOT)
+    assert out.returncode == 0, out.stderr[-3000:]
+    only = json.loads((hab_dir / "goal_directed.json").read_text())
+    assert only["habitual"]["episodes"] == 3 and "goal_directed" not in only
+    assert list(only["records"]) == ["habitual"]
+    assert (untimed({"h": only["records"]["habitual"][:2]})
+            == untimed({"h": result["records"]["habitual"]}))  # the same seeds
+    out = subprocess.run(gd[:3] + ["skip_goal_directed=true", "skip_habitual=true",
+                                   f"out_dir={hab_dir}"],
+                         capture_output=True, text=True, timeout=300, env=ENV, cwd=ROOT)
+    assert out.returncode == 2 and "leave nothing to evaluate" in out.stderr
     typo = tmp_path / "no_such_run"
     out = subprocess.run([sys.executable, str(ROOT / "recipes" / "maze_goal_directed.py"),
                           f"run={typo}"], capture_output=True, text=True, timeout=300, env=ENV,
