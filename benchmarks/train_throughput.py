@@ -10,8 +10,12 @@ rounds (medians reported), so load on the machine affects both alike:
 - ``current``: the prior evaluated step by step in the filter, the burn-in computing the
   prior and KL it does not use, every next frame re-encoded and re-filtered for ``s_{t+1}``;
 - ``new``: the prior batched over the slice after the recurrence, the burn-in without prior
-  and KL (the defaults); with ``--reuse-filter`` also ``s_{t+1}`` taken from the filtered slice
+  and KL, each frame encoded once (the next frames' embeddings taken from the slice's own)
+  (the defaults); with ``--reuse-filter`` also ``s_{t+1}`` taken from the filtered slice
   (only each row's last next frame filtered), an option that is off by default.
+
+``--consistency-weight 1 --score-last-frame`` times the latent-steering configuration
+(README, Design decisions), where the re-encoded next frames also carry gradient.
 
 Before timing, both compute the losses and gradients of one fixed batch with the latents'
 means (the SAC action noise seeded alike) and must agree to 1e-5.
@@ -47,18 +51,21 @@ REUSE = False  # --reuse-filter: also take s_{t+1} from the filtered slice (off 
 def set_variant(updater: JointUpdater, fast: bool) -> None:
     updater.agent.world_model.batched_prior = fast
     updater.agent.loss.reuse_filter = fast and REUSE
+    updater.agent.loss.reuse_embeddings = fast
     updater.burn_in.with_kl = not fast
 
 
 def check_same_losses(updater: JointUpdater) -> float:
+    """Max relative difference of the losses and gradients on one fixed batch (latents' means),
+    the current variant against the new one with ``reuse_filter`` off and on."""
     torch.manual_seed(11)
     batch = updater.replay_buffer.sample()
     agent, results = updater.agent, []
     agent.loss.sample = False
     updater.burn_in.sample = False
-    for fast in (False, True):
+    for fast, reuse_filter in ((False, False), (True, False), (True, True)):
         set_variant(updater, fast)
-        updater.agent.loss.reuse_filter = fast  # the equivalence is checked with it on
+        updater.agent.loss.reuse_filter = reuse_filter
         agent.zero_grad(set_to_none=True)
         torch.manual_seed(5)
         out = agent.loss(updater.burn_in(batch.clone()))
@@ -69,10 +76,12 @@ def check_same_losses(updater: JointUpdater) -> float:
     agent.loss.sample = True
     updater.burn_in.sample = True
     agent.zero_grad(set_to_none=True)
-    (old, old_g), (new, new_g) = results
-    diff = max(abs(old[k] - new[k]) / max(1.0, abs(old[k])) for k in old)
-    diff = max(diff, max(float(((old_g[n] - new_g[n]).abs() / (old_g[n].abs().max() + 1e-8))
-                               .max()) for n in old_g))
+    (old, old_g), *news = results
+    diff = 0.0
+    for new, new_g in news:
+        diff = max(diff, max(abs(old[k] - new[k]) / max(1.0, abs(old[k])) for k in old))
+        diff = max(diff, max(float(((old_g[n] - new_g[n]).abs() / (old_g[n].abs().max() + 1e-8))
+                                   .max()) for n in old_g))
     return diff
 
 
@@ -104,6 +113,8 @@ def main(argv=None):
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--json", default=None)
     parser.add_argument("--reuse-filter", action="store_true")
+    parser.add_argument("--consistency-weight", type=float, default=0.0)
+    parser.add_argument("--score-last-frame", action="store_true")
     args = parser.parse_args(argv)
     global REUSE
     REUSE = args.reuse_filter
@@ -112,7 +123,9 @@ def main(argv=None):
     env = make_env()
     wm = VariationalRNN.for_pixels(env.observation_spec["observation"].shape)
     env.close()
-    agent = HabitualAgent(wm, action_dim=2, action_high=2.0)
+    agent = HabitualAgent(wm, action_dim=2, action_high=2.0,
+                          consistency_weight=args.consistency_weight,
+                          score_last_next=args.score_last_frame)
     rb = make_sequence_replay_buffer(100_000, 8, 16)
     updater = JointUpdater(agent, rb)
     collector = Collector(make_env, agent.policy(), frames_per_batch=1000,
@@ -146,6 +159,8 @@ def main(argv=None):
             json.dump({"hardware": platform.processor() or platform.machine(),
                        "cpus": os.cpu_count(), "threads": args.threads, "frames": args.frames,
                        "rounds": args.rounds, "max_relative_difference": diff,
+                       "consistency_weight": args.consistency_weight,
+                       "score_last_frame": args.score_last_frame,
                        "variants": summary, "rounds_raw": rows, "speedup": speedup}, f,
                       indent=2)
 

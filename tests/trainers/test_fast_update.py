@@ -76,3 +76,42 @@ def test_the_fast_filter_gives_the_step_by_step_states_and_kl():
     states = wm.filter(obs, sample=False, with_kl=False)
     torch.testing.assert_close(states.h, a.h)
     assert states.kl is None
+
+
+@pytest.mark.parametrize("consistency_weight, score_last", [(0.0, False), (0.0, True),
+                                                            (1.0, False), (1.0, True)])
+def test_encoding_each_frame_once_gives_the_same_losses_and_gradients(consistency_weight,
+                                                                       score_last):
+    """``reuse_embeddings``: the next frames' embeddings from the slice's own (plus each row's
+    last next frame) against a second encoder pass over ``("next", observation)``."""
+    agent, rb = _setup()
+    agent.loss.consistency_weight = consistency_weight
+    agent.loss.free_energy.score_last_next = score_last
+    torch.manual_seed(3)
+    batch = rb.sample()
+    results = []
+    for reuse in (False, True):
+        agent.loss.reuse_embeddings = reuse
+        agent.loss.sample = False
+        burn_in = BurnIn(agent.world_model, rb, sample=False)
+        agent.zero_grad(set_to_none=True)
+        torch.manual_seed(5)
+        data = burn_in(batch.clone())
+        out = agent.loss(data)
+        sum(v for k, v in out.items() if k.startswith("loss_")).backward()
+        results.append(({k: float(v) for k, v in out.items()},
+                        {n: p.grad.clone() for n, p in agent.named_parameters()
+                         if p.grad is not None}, data))
+    (old, old_grads, _), (new, new_grads, data) = results
+    assert ("loss_consistency" in new) == (consistency_weight > 0)
+    for k in old:
+        assert new[k] == pytest.approx(old[k], rel=1e-5, abs=1e-5), k
+    assert old_grads.keys() == new_grads.keys()
+    for n in old_grads:
+        torch.testing.assert_close(new_grads[n], old_grads[n], rtol=1e-4, atol=1e-5)
+    # the reused embeddings are the encoder's output for every valid next frame
+    mask = data.get(("collector", "mask"))
+    with torch.no_grad():
+        direct = agent.world_model.encoder(data.get(("next", "observation")))
+    torch.testing.assert_close(data.get("next_embedding")[mask], direct[mask], rtol=1e-5,
+                               atol=1e-5)

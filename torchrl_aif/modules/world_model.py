@@ -343,20 +343,25 @@ class VariationalRNN(nn.Module):
     batched_prior: bool = True
 
     def filter(self, observations, h=None, c=None, is_init=None, sample=True,
-               with_kl: bool = True) -> FilterOutput:
+               with_kl: bool = True, embeddings=None) -> FilterOutput:
         """Filter ``[B, T, *obs]`` observations with the posterior from state ``(h, c)``.
 
         ``is_init`` (``[B, T]`` bool, optional) zeroes the state before frames that start an
         episode. Returns a :class:`FilterOutput` whose tensors are ``[B, T, *]``: entry ``t``
         is the state after absorbing frame ``t`` and the KL of that frame's latent.
         ``with_kl=False`` skips the prior and the KL (their fields are then ``None``): what
-        a burn-in that only needs the states costs.
+        a burn-in that only needs the states costs. ``embeddings`` (``[B, T, embed]``): the
+        encoder's output for ``observations``, where the caller already has it.
         """
         check_observation(observations, self.obs_shape)
         B, T = observations.shape[:2]
         if h is None:
             h, c = self.initial_state((B,), observations.device)
-        embeddings = self.encoder(observations)  # batched over time: one conv call
+        if embeddings is None:
+            embeddings = self.encoder(observations)  # batched over time: one conv call
+        elif embeddings.shape[:2] != (B, T):
+            raise ValueError(f"embeddings of shape {tuple(embeddings.shape)} do not match "
+                             f"observations of batch shape {(B, T)}")
         if with_kl and not self.batched_prior:
             outs = []
             for t in range(T):

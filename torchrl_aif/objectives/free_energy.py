@@ -9,9 +9,9 @@ from tensordict import TensorDict, TensorDictBase
 from tensordict.utils import NestedKey
 from torchrl.objectives import LossModule
 
-from torchrl_aif.modules.world_model import VariationalRNN
+from torchrl_aif.modules.world_model import VariationalRNN, check_observation
 
-__all__ = ["FreeEnergyLoss", "masked_mean"]
+__all__ = ["FreeEnergyLoss", "last_valid", "masked_mean"]
 
 
 def masked_mean(x: torch.Tensor, mask: torch.Tensor | None) -> torch.Tensor:
@@ -19,6 +19,15 @@ def masked_mean(x: torch.Tensor, mask: torch.Tensor | None) -> torch.Tensor:
         return x.mean()
     mask = mask.to(x.dtype)
     return (x * mask).sum() / mask.sum().clamp_min(1.0)
+
+
+def last_valid(mask: torch.Tensor | None, B: int, T: int, device) -> tuple:
+    """``(rows, last)``: each row's index and its last valid entry (0 for a row with none;
+    valid entries are a prefix of the row)."""
+    rows = torch.arange(B, device=device)
+    if mask is None:
+        return rows, torch.full((B,), T - 1, device=device)
+    return rows, (mask.reshape(B, T).sum(1) - 1).clamp_min(0)
 
 
 class FreeEnergyLoss(LossModule):
@@ -63,8 +72,16 @@ class FreeEnergyLoss(LossModule):
         mask: NestedKey = ("collector", "mask")
         belief_h: NestedKey = "belief_h"
         belief_c: NestedKey = "belief_c"
+        next_embedding: NestedKey = "next_embedding"
 
     default_keys = _AcceptedKeys
+
+    #: Also write the encoder's output for every ``("next", observation)`` under
+    #: ``next_embedding``, taken from the slice's own embeddings (the next observation of
+    #: entry ``t < last`` is observation ``t + 1``) plus one encoder call on each row's last
+    #: valid next frame. :class:`~torchrl_aif.objectives.JointWorldModelSACLoss` sets it, so
+    #: no frame is encoded twice.
+    embed_next: bool = False
 
     def __init__(self, world_model: VariationalRNN, kl_weight: float = 1.0,
                  observation_key="observation", state_keys=("h", "c"),
@@ -90,13 +107,30 @@ class FreeEnergyLoss(LossModule):
         obs = tensordict.get(keys.observation)
         h0 = tensordict.get(keys.state_h)[:, 0]
         c0 = tensordict.get(keys.state_c)[:, 0]
-        out = self.world_model.filter(obs, h0, c0, sample=self.sample)
-        nll = -self.world_model.decoder.log_prob(self.world_model.decoder(out.h), obs)
+        wm = self.world_model
+        check_observation(obs, wm.obs_shape)
+        emb = wm.encoder(obs)
+        out = wm.filter(obs, h0, c0, sample=self.sample, embeddings=emb)
+        nll = -wm.decoder.log_prob(wm.decoder(out.h), obs)
         tensordict.set(keys.belief_h, out.h)
         tensordict.set(keys.belief_c, out.c)
         mask = tensordict.get(keys.mask, None)
+        last_emb = None
+        if self.score_last_next or self.embed_next:
+            rows, last = last_valid(mask, *obs.shape[:2], obs.device)
+            next_obs = tensordict.get(("next", keys.observation), None)
+            if next_obs is None:
+                raise KeyError(f"score_last_next and embed_next need ('next', "
+                               f"{keys.observation!r}) in the batch")
+            last_emb = wm.encoder(next_obs[rows, last])
+            if self.embed_next:
+                T = obs.shape[1]
+                shifted = torch.cat([emb[:, 1:], last_emb[:, None]], 1)
+                at_last = (torch.arange(T, device=obs.device) == last[:, None])[..., None]
+                tensordict.set(keys.next_embedding,
+                               torch.where(at_last, last_emb[:, None], shifted))
         if self.score_last_next:
-            kl, nll = self._with_last_next(tensordict, out, nll, mask)
+            kl, nll = self._with_last_next(out, nll, mask, next_obs[rows, last], last_emb)
         else:
             kl, nll = masked_mean(out.kl, mask), masked_mean(nll, mask)
         numel = self.world_model.decoder.event_numel
@@ -105,23 +139,17 @@ class FreeEnergyLoss(LossModule):
             "nll_per_element": nll.detach() / numel, "free_energy": (kl + nll).detach(),
         }, [])
 
-    def _with_last_next(self, tensordict, out, nll, mask):
+    def _with_last_next(self, out, nll, mask, x_last, last_emb):
         """KL and NLL averaged over the valid entries plus one more frame per row: the next
         observation of the row's last valid entry (valid entries are a prefix of the row)."""
         wm = self.world_model
         B, T = out.kl.shape[:2]
-        rows = torch.arange(B, device=out.kl.device)
+        rows, last = last_valid(mask, B, T, out.kl.device)
         if mask is None:
             mask = torch.ones(B, T, dtype=torch.bool, device=out.kl.device)
         mask = mask.reshape(B, T).to(torch.bool)
         count = mask.sum(1)
-        last = (count - 1).clamp_min(0)
-        obs_key = self.tensor_keys.observation
-        next_obs = tensordict.get(("next", obs_key), None)
-        if next_obs is None:
-            raise KeyError(f"score_last_next needs ('next', {obs_key!r}) in the batch")
-        x_last = next_obs[rows, last]
-        step = wm.filter_step(out.h[rows, last], out.c[rows, last], wm.encoder(x_last),
+        step = wm.filter_step(out.h[rows, last], out.c[rows, last], last_emb,
                               sample=self.sample)
         nll_last = -wm.decoder.log_prob(wm.decoder(step.h), x_last)
         has = (count > 0).to(out.kl.dtype)

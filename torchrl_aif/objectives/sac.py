@@ -15,7 +15,7 @@ from torchrl.objectives import LossModule
 
 from torchrl_aif.modules.sac import QValueHead, TanhGaussianActorHead, ValueHead
 from torchrl_aif.modules.world_model import VariationalRNN
-from torchrl_aif.objectives.free_energy import FreeEnergyLoss, masked_mean
+from torchrl_aif.objectives.free_energy import FreeEnergyLoss, last_valid, masked_mean
 
 __all__ = ["JointWorldModelSACLoss", "SACv1Loss"]
 
@@ -183,10 +183,12 @@ class JointWorldModelSACLoss(LossModule):
         state_c: NestedKey = "c"
         belief_h: NestedKey = "belief_h"
         belief_c: NestedKey = "belief_c"
+        next_embedding: NestedKey = "next_embedding"
 
     default_keys = _AcceptedKeys
     #: the keys the free-energy loss shares with this loss
-    _SHARED = ("observation", "mask", "state_h", "state_c", "belief_h", "belief_c")
+    _SHARED = ("observation", "mask", "state_h", "state_c", "belief_h", "belief_c",
+               "next_embedding")
 
     def __init__(self, world_model: VariationalRNN, sac: SACv1Loss, kl_weight: float = 1.0,
                  observation_key="observation", action_key="action", reward_key="reward",
@@ -215,6 +217,12 @@ class JointWorldModelSACLoss(LossModule):
         if shared and hasattr(self, "free_energy"):
             self.free_energy.set_keys(**shared)
 
+    #: Encode each frame once: the next observations' embeddings come from the free-energy
+    #: loss's own (:attr:`FreeEnergyLoss.embed_next`) instead of a second encoder pass over
+    #: ``("next", observation)``. The same losses and gradients up to float rounding (test);
+    #: ``False`` is the earlier code path, kept for the benchmark's comparison.
+    reuse_embeddings: bool = True
+
     #: Take the belief after ``x_{t+1}`` from the filtered slice itself (entry ``t + 1``) and
     #: filter only each row's last valid next frame, instead of re-encoding and re-filtering
     #: every next frame. The same losses with the latents' means (test), but off by default:
@@ -223,9 +231,7 @@ class JointWorldModelSACLoss(LossModule):
 
     def _next_beliefs(self, bh, bc, next_obs, mask):
         B, T = bh.shape[:2]
-        rows = torch.arange(B, device=bh.device)
-        last = (torch.full((B,), T - 1, device=bh.device) if mask is None else
-                (mask.reshape(B, T).sum(1) - 1).clamp_min(0))
+        rows, last = last_valid(mask, B, T, bh.device)
         nh = torch.cat([bh[:, 1:], bh[:, -1:]], 1)
         nc = torch.cat([bc[:, 1:], bc[:, -1:]], 1)
         wm = self.world_model
@@ -250,6 +256,8 @@ class JointWorldModelSACLoss(LossModule):
 
     def forward(self, tensordict: TensorDictBase) -> TensorDict:
         keys = self.tensor_keys
+        need_next_emb = self.consistency_weight > 0 or not self.reuse_filter
+        self.free_energy.embed_next = self.reuse_embeddings and need_next_emb
         out = self.free_energy(tensordict)
         bh, bc = tensordict.get(keys.belief_h), tensordict.get(keys.belief_c)
         wm = self.world_model
@@ -269,8 +277,12 @@ class JointWorldModelSACLoss(LossModule):
         action = tensordict.get(keys.action)
         next_obs = tensordict.get(("next", keys.observation))
         consistency = None
+        next_emb = None
+        if need_next_emb:
+            next_emb = (tensordict.get(keys.next_embedding) if self.reuse_embeddings
+                        else wm.encoder(next_obs))
         if self.consistency_weight > 0:
-            nxt = wm.filter_step(bh, bc, wm.encoder(next_obs), sample=self.sample)  # z^q_t
+            nxt = wm.filter_step(bh, bc, next_emb, sample=self.sample)  # z^q_t
             mu, _ = self.sac.actor(nxt.h)
             high = self.sac.actor.action_high
             err = ((high * torch.tanh(mu) - action) / high).pow(2).sum(-1)
@@ -281,7 +293,7 @@ class JointWorldModelSACLoss(LossModule):
             elif self.reuse_filter:
                 nh, nc = self._next_beliefs(bh.detach(), bc.detach(), next_obs, mask)
             else:
-                nxt = wm.filter_step(bh, bc, wm.encoder(next_obs), sample=self.sample)
+                nxt = wm.filter_step(bh, bc, next_emb.detach(), sample=self.sample)
                 nh, nc = nxt.h, nxt.c
             next_feature = self.rl_features(nh, nc)
         reward = tensordict.get(("next", keys.reward)).squeeze(-1)
