@@ -10,9 +10,9 @@ rounds (medians reported), so load on the machine affects both alike:
 - ``current``: the prior evaluated step by step in the filter, the burn-in computing the
   prior and KL it does not use, every next frame re-encoded and re-filtered for ``s_{t+1}``;
 - ``new``: the prior batched over the slice after the recurrence, the burn-in without prior
-  and KL, each frame encoded once (the next frames' embeddings taken from the slice's own)
-  (the defaults); with ``--reuse-filter`` also ``s_{t+1}`` taken from the filtered slice
-  (only each row's last next frame filtered), an option that is off by default.
+  and KL, each frame encoded once (the next frames' embeddings taken from the slice's own),
+  the Adam step fused (the defaults); with ``--reuse-filter`` also ``s_{t+1}`` taken from the
+  filtered slice (only each row's last next frame filtered), an option that is off by default.
 
 ``--consistency-weight 1 --score-last-frame`` times the latent-steering configuration
 (README, Design decisions), where the re-encoded next frames also carry gradient.
@@ -53,6 +53,7 @@ def set_variant(updater: JointUpdater, fast: bool) -> None:
     updater.agent.loss.reuse_filter = fast and REUSE
     updater.agent.loss.reuse_embeddings = fast
     updater.burn_in.with_kl = not fast
+    updater.fused = fast
 
 
 def check_same_losses(updater: JointUpdater) -> float:

@@ -115,3 +115,27 @@ def test_encoding_each_frame_once_gives_the_same_losses_and_gradients(consistenc
         direct = agent.world_model.encoder(data.get(("next", "observation")))
     torch.testing.assert_close(data.get("next_embedding")[mask], direct[mask], rtol=1e-5,
                                atol=1e-5)
+
+
+def test_the_fused_adam_step_matches_the_loop_one_and_survives_a_checkpoint():
+    from torchrl_aif.trainers import JointUpdater
+
+    params = []
+    for fused in (False, True):
+        agent, rb = _setup()
+        agent.loss.sample = False
+        updater = JointUpdater(agent, rb, fused=fused)
+        updater.burn_in.sample = False
+        assert updater.fused is fused
+        torch.manual_seed(3)
+        batch = rb.sample()
+        for _ in range(3):
+            torch.manual_seed(5)
+            updater.step(batch.clone())
+        params.append([p.detach().clone() for p in agent.model_parameters()])
+        state = updater.state_dict()
+    for a, b in zip(*params, strict=True):
+        torch.testing.assert_close(b, a, rtol=1e-5, atol=1e-6)
+    again = JointUpdater(agent, rb, fused=False)  # a run resumed with the loop step keeps it
+    again.load_state_dict(state)
+    assert again.fused is False and JointUpdater(agent, rb).fused is True

@@ -78,11 +78,15 @@ class JointUpdater:
     appended to a :class:`~torchrl_aif.data.SequenceReplayBuffer` (unless it has one), so
     ``replay_buffer.sample()`` gives burned-in slices; for another buffer it is called on each
     sample.
+
+    ``fused=True`` (default) runs the joint Adam step as one fused kernel (``torch.optim.Adam(
+    fused=True)``, CPU and CUDA): the same update up to float rounding, 3.9 against 12.1 ms per
+    step for the maze model's 1.6M parameters on one CPU thread (README, Performance).
     """
 
     def __init__(self, agent: HabitualAgent, replay_buffer: TensorDictReplayBuffer,
                  lr: float = 3e-4, alpha_lr: float = 3e-4, max_grad_norm: float | None = 100.0,
-                 device: str | torch.device = "cpu"):
+                 device: str | torch.device = "cpu", fused: bool = True):
         self.agent = agent
         self.replay_buffer = replay_buffer
         self.burn_in = _find_burn_in(replay_buffer)
@@ -93,10 +97,21 @@ class JointUpdater:
             if not self._burn_in_on_sample:
                 replay_buffer.append_transform(self.burn_in)
         self.optimizer = torch.optim.Adam(agent.model_parameters(), lr=lr)
+        self.fused = fused
         self.alpha_optimizer = torch.optim.Adam([agent.sac.log_alpha], lr=alpha_lr)
         self.max_grad_norm = max_grad_norm
         self.device = torch.device(device)
         self.updates = 0
+
+    @property
+    def fused(self) -> bool:
+        """Whether the joint Adam step runs fused (settable; survives a checkpoint load)."""
+        return bool(self.optimizer.param_groups[0].get("fused"))
+
+    @fused.setter
+    def fused(self, value: bool):
+        for group in self.optimizer.param_groups:
+            group["fused"], group["foreach"] = bool(value), None if value else False
 
     def sample(self) -> TensorDictBase:
         batch = self.replay_buffer.sample()
@@ -130,7 +145,9 @@ class JointUpdater:
                             "burned_rows": self.burn_in.burned_rows}}
 
     def load_state_dict(self, state):
-        self.optimizer.load_state_dict(state["optimizer"])
+        fused = self.fused
+        self.optimizer.load_state_dict(state["optimizer"])  # brings the saved flags back
+        self.fused = fused
         self.alpha_optimizer.load_state_dict(state["alpha_optimizer"])
         self.updates = state["updates"]
         self.burn_in.burned_rows = state["burn_in"]["burned_rows"]
