@@ -94,6 +94,7 @@ class ModelConfig:
     # latent steering (README "Design decisions"); the defaults are the original method
     rl_latent: Literal["prior", "acting", "hybrid"] = "prior"
     consistency_weight: float = 0.0
+    consistency_trains_actor: bool = True
     score_last_frame: bool = False
 
 
@@ -214,7 +215,8 @@ def make_agent(cfg: Config, obs_dim: int) -> HabitualAgent:
                           gamma=o.gamma, hidden=m.sac_hidden, ou_theta=cfg.collector.ou_theta,
                           kl_weight=m.kl_weight, tau=o.tau, init_alpha=o.init_alpha,
                           rl_latent=m.rl_latent, consistency_weight=m.consistency_weight,
-                          score_last_next=m.score_last_frame)
+                          score_last_next=m.score_last_frame,
+                          consistency_trains_actor=m.consistency_trains_actor)
     agent.sac.target_entropy = (o.target_entropy if o.target_entropy is not None
                                 else -2.0 * (1.0 - math.log(cfg.env.max_step)))
     agent.loss.rl_weight = o.rl_weight

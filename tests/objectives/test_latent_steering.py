@@ -104,6 +104,25 @@ def test_consistency_loss_is_weighted_and_trains_actor_and_posterior_not_the_cri
     assert all(p.grad is None for p in agent.value.parameters())
 
 
+def test_consistency_that_does_not_train_the_actor_shapes_the_latent_side_only():
+    td = _batch()
+    values = {}
+    for trains_actor in (True, False):
+        agent = _agent(consistency_weight=1.0, consistency_trains_actor=trains_actor)
+        with torch.no_grad():
+            agent.actor.net[-1].weight.normal_(0, 0.1, generator=torch.Generator().manual_seed(2))
+        torch.manual_seed(7)
+        values[trains_actor] = agent.loss(td.clone())["loss_consistency"]
+    # the same value either way; only where its gradient goes differs
+    assert float(values[False]) == pytest.approx(float(values[True]), rel=1e-6)
+    values[False].backward()
+    wm = agent.world_model
+    assert all(p.grad is None for p in agent.actor.parameters())
+    for part in (wm.posterior, wm.encoder, wm.rnn):
+        assert any(p.grad is not None and p.grad.abs().sum() > 0 for p in part.parameters()), \
+            type(part).__name__
+
+
 def test_consistency_loss_is_zero_when_the_actor_already_reproduces_the_action():
     agent = _agent(consistency_weight=1.0)
     last = agent.actor.net[-1]  # zero at initialisation: mu = 0, the deterministic action 0

@@ -159,7 +159,10 @@ class JointWorldModelSACLoss(LossModule):
       ``LSTM(z^q_t, h_{t-1})``, with ``z^q_t ~ q(. | h_{t-1}, x_{t+1})``, and the action
       actually taken. It teaches the actor to execute the movement a latent encodes, which is
       what acting from a planned ``z`` needs; gradients reach the actor, the posterior, the
-      encoder and the LSTM.
+      encoder and the LSTM. With ``consistency_trains_actor=False`` the actor's weights are
+      held fixed in this term (only RL trains the actor): the term then shapes the latent
+      space, the posterior learning the ``z`` that makes the unchanged actor execute the
+      movement, instead of pulling the policy towards its own replayed behaviour.
     - ``score_last_next``: passed to :class:`FreeEnergyLoss` (score the terminal frame).
 
     Tensordict keys (change them with :meth:`set_keys`; the free-energy loss follows):
@@ -194,7 +197,8 @@ class JointWorldModelSACLoss(LossModule):
                  observation_key="observation", action_key="action", reward_key="reward",
                  terminated_key="terminated", mask_key=("collector", "mask"), rl_weight=1.0,
                  rl_latent: str = "prior", consistency_weight: float = 0.0,
-                 score_last_next: bool = False, z_key="z"):
+                 score_last_next: bool = False, z_key="z",
+                 consistency_trains_actor: bool = True):
         super().__init__()
         if rl_latent not in ("prior", "acting", "hybrid"):
             raise ValueError(f"rl_latent must be 'prior', 'acting' or 'hybrid', got "
@@ -209,6 +213,7 @@ class JointWorldModelSACLoss(LossModule):
         self.rl_weight = float(rl_weight)
         self.rl_latent = rl_latent
         self.consistency_weight = float(consistency_weight)
+        self.consistency_trains_actor = bool(consistency_trains_actor)
         self.set_keys(observation=observation_key, action=action_key, reward=reward_key,
                       terminated=terminated_key, mask=mask_key, z=z_key)
 
@@ -283,7 +288,11 @@ class JointWorldModelSACLoss(LossModule):
                         else wm.encoder(next_obs))
         if self.consistency_weight > 0:
             nxt = wm.filter_step(bh, bc, next_emb, sample=self.sample)  # z^q_t
-            mu, _ = self.sac.actor(nxt.h)
+            if self.consistency_trains_actor:
+                mu, _ = self.sac.actor(nxt.h)
+            else:  # the actor's weights as constants: only the latent side learns here
+                fixed = {n: p.detach() for n, p in self.sac.actor.named_parameters()}
+                mu, _ = torch.func.functional_call(self.sac.actor, fixed, (nxt.h,))
             high = self.sac.actor.action_high
             err = ((high * torch.tanh(mu) - action) / high).pow(2).sum(-1)
             consistency = self.consistency_weight * masked_mean(err, mask)

@@ -48,6 +48,7 @@ class ModelConfig:
     # latent steering (README "Design decisions"); the defaults are the original method
     rl_latent: Literal["prior", "acting", "hybrid"] = "prior"  # RL state: prior z, acting z, both
     consistency_weight: float = 0.0  # actor on the posterior branch reproduces the taken action
+    consistency_trains_actor: bool = True  # False: that term trains the latent side only
     score_last_frame: bool = False  # the free energy also scores each slice's last next frame
 
 
@@ -225,7 +226,8 @@ def make_agent(cfg: Config, env) -> HabitualAgent:
                          hidden=m.sac_hidden, ou_theta=cfg.collector.ou_theta,
                          kl_weight=m.kl_weight, tau=o.tau, init_alpha=o.init_alpha,
                          rl_latent=m.rl_latent, consistency_weight=m.consistency_weight,
-                         score_last_next=m.score_last_frame).to(cfg.device)
+                         score_last_next=m.score_last_frame,
+                         consistency_trains_actor=m.consistency_trains_actor).to(cfg.device)
 
 
 def run_layout(run_dir: Path, train_cfg) -> MazeLayout:
