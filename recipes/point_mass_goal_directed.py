@@ -29,9 +29,16 @@ Departures from the maze recipe's (paper) values, each for a measured reason:
 - ``target_entropy``: SAC's ``-|A|`` assumes a unit action box; in a box of half-width 0.25 the
   same squashed Gaussian has ``|A| log 0.25`` less entropy, and with ``-|A|`` the policy stayed
   at the uniform distribution (entropy -1.86 of at most -1.83 after 9,000 frames).
-- ``rl_weight=0.1`` (SAC losses in the joint gradient into the RNN): at 1.0 the posterior
-  collapsed onto the prior (KL ~0.002 after 1,500 updates; the world model alone leaves
-  collapse after ~400) and the RNN state then carried no position at all.
+- The latent-steering design of the maze (hybrid RL latent, consistency weight 1, terminal
+  frame scored) with ``kl_weight=0.1`` and ``rl_weight=1``: with the free energy's full KL
+  weight the posterior carried almost nothing (KL 0.2-0.5 nats), the consistency term then
+  had no latent to tie the action to and the habit never learned (success 0.00 at every
+  consistency weight tried, 0.01 to 10); at 0.1 the latent carries the movement (KL ~6.7
+  nats), the world model's predicted move and the actor's action correlate (+0.92 over prior
+  latents, -0.88 with the original method) and goal-directed control beats the habit (README,
+  Results). ``preset=original`` is the paper's method: ``rl_weight=0.1``, because at 1.0
+  without the consistency term the posterior collapsed onto the prior (KL ~0.002 after 1,500
+  updates) and the RNN state carried no position at all.
 - ``observe_visited``: with the position alone the habit learned only the nearer goal (success
   0.55-0.60 in 6 runs of 12-24k frames: the critic rated the wrong goal's corner as if the goal
   could still pay, i.e. the LSTM had not learned to remember the visit); with the flags the
@@ -90,12 +97,13 @@ class ModelConfig:
     mlp_size: int = 64  # prior / posterior MLP width
     decoder_min_scale: float = 0.01  # floor of the Gaussian likelihood's scale
     sac_hidden: tuple[int, ...] = (64, 64)
-    kl_weight: float = 1.0  # free energy, Eq. (5)
-    # latent steering (README "Design decisions"); the defaults are the original method
-    rl_latent: Literal["prior", "acting", "hybrid"] = "prior"
-    consistency_weight: float = 0.0
+    kl_weight: float = 0.1  # on the KL of Eq. (5); see the module docstring
+    # latent steering (README "Design decisions"): the maze's hybrid design; preset=original
+    # is the paper's method
+    rl_latent: Literal["prior", "acting", "hybrid"] = "hybrid"
+    consistency_weight: float = 1.0
     consistency_trains_actor: bool = True
-    score_last_frame: bool = False
+    score_last_frame: bool = True
 
 
 @dataclass(frozen=True)
@@ -108,7 +116,7 @@ class OptimConfig:
     # SAC's target entropy; none: -|A| for a unit action box, shifted by |A| log(action_high)
     # because the entropy of the same squashed Gaussian shrinks with the box it is scaled to
     target_entropy: float | None = None
-    rl_weight: float = 0.1  # weight of the SAC losses in the joint gradient (1.0: collapse)
+    rl_weight: float = 1.0  # weight of the SAC losses in the joint gradient
     max_grad_norm: float | None = 100.0
 
 
@@ -163,8 +171,13 @@ class Config:
     eval: EvalConfig = field(default_factory=EvalConfig)
 
 
+#: The paper's method on this task (the defaults of earlier releases).
+ORIGINAL = ["model.rl_latent=prior", "model.consistency_weight=0",
+            "model.score_last_frame=false", "model.kl_weight=1.0", "optim.rl_weight=0.1"]
+
 PRESETS = {
     "default": [],
+    "original": ORIGINAL,
     # The whole pipeline in well under a minute on one CPU core.
     "smoke": ["collector.total_frames=600", "collector.random_frames=300",
               "eval.every_frames=300", "eval.episodes_during_training=2", "eval.episodes=4",
@@ -172,10 +185,11 @@ PRESETS = {
               "model.sac_hidden=(32,32)", "replay.max_episodes=100"],
     # The paper's setting, memory left to the LSTM (no visited flags), with the full SAC
     # gradient into the RNN, kept out of collapse by a lighter KL.
-    "position_only": ["env.observe_visited=false", "optim.rl_weight=1.0", "model.kl_weight=0.3",
+    "position_only": [*ORIGINAL, "env.observe_visited=false", "optim.rl_weight=1.0",
+                      "model.kl_weight=0.3",
                       "optim.target_entropy=-3.0", "collector.total_frames=24000"],
     # the maze's latent-steering method (README "Design decisions") on the default task
-    "steer": ["model.rl_latent=acting", "model.consistency_weight=10",
+    "steer": [*ORIGINAL, "model.rl_latent=acting", "model.consistency_weight=10",
               "model.score_last_frame=true"],
 }
 

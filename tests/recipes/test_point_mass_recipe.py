@@ -1,0 +1,53 @@
+"""The point-mass recipe end to end on its smoke preset, and its presets."""
+
+import importlib.util
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[2]
+ENV = {**os.environ, "OMP_NUM_THREADS": "1", "WANDB_MODE": "disabled"}
+
+
+def _recipe():
+    spec = importlib.util.spec_from_file_location(
+        "point_mass_recipe", ROOT / "recipes" / "point_mass_goal_directed.py")
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = module  # its dataclasses look their module up
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_the_default_is_the_steering_design_and_preset_original_the_papers_method():
+    recipe = _recipe()
+    default, original = recipe.parse_config([]), recipe.parse_config(["preset=original"])
+    m, o = default.model, default.optim
+    assert (m.rl_latent, m.consistency_weight, m.score_last_frame, m.kl_weight, o.rl_weight) \
+        == ("hybrid", 1.0, True, 0.1, 1.0)
+    m, o = original.model, original.optim
+    assert (m.rl_latent, m.consistency_weight, m.score_last_frame, m.kl_weight, o.rl_weight) \
+        == ("prior", 0.0, False, 1.0, 0.1)
+    position_only = recipe.parse_config(["preset=position_only"])
+    assert position_only.model.rl_latent == "prior" and not position_only.env.observe_visited
+
+
+def test_smoke_run_trains_plans_and_reports(tmp_path):
+    run_dir = tmp_path / "pm"
+    out = subprocess.run([sys.executable, str(ROOT / "recipes" / "point_mass_goal_directed.py"),
+                          "preset=smoke", f"run_dir={run_dir}", "progress=false"],
+                         capture_output=True, text=True, timeout=600, env=ENV, cwd=ROOT)
+    assert out.returncode == 0, out.stderr[-3000:]
+    report = json.loads((run_dir / "report.json").read_text())
+    assert report["training"]["frames"] >= 600
+    assert report["training"]["updates"] == (report["training"]["frames"] - 300) // 3
+    for policy in ("random", "habitual", "goal_directed"):
+        assert report[policy]["episodes"] == 4, policy
+        assert 0.0 <= report[policy]["success_rate"] <= 1.0
+    assert report["goal_directed"]["plan_iterations_per_step"] == 10
+    assert report["same_goals"] is True  # both policies met the same goals
+    for latents in ("prior", "box"):
+        shares = report["latent_control"][latents]["share_toward_goal"]
+        assert len(shares) == 2 and all(0.0 <= x <= 1.0 for x in shares)
+    assert (run_dir / "trajectories.png").stat().st_size > 0
