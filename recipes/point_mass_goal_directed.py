@@ -29,16 +29,17 @@ Departures from the maze recipe's (paper) values, each for a measured reason:
 - ``target_entropy``: SAC's ``-|A|`` assumes a unit action box; in a box of half-width 0.25 the
   same squashed Gaussian has ``|A| log 0.25`` less entropy, and with ``-|A|`` the policy stayed
   at the uniform distribution (entropy -1.86 of at most -1.83 after 9,000 frames).
-- The latent-steering design of the maze (hybrid RL latent, consistency weight 1, terminal
-  frame scored) with ``kl_weight=0.1`` and ``rl_weight=1``: with the free energy's full KL
-  weight the posterior carried almost nothing (KL 0.2-0.5 nats), the consistency term then
-  had no latent to tie the action to and the habit never learned (success 0.00 at every
-  consistency weight tried, 0.01 to 10); at 0.1 the latent carries the movement (KL ~6.7
-  nats), the world model's predicted move and the actor's action correlate (+0.92 over prior
-  latents, -0.88 with the original method) and goal-directed control beats the habit (README,
-  Results). ``preset=original`` is the paper's method: ``rl_weight=0.1``, because at 1.0
-  without the consistency term the posterior collapsed onto the prior (KL ~0.002 after 1,500
-  updates) and the RNN state carried no position at all.
+- The latent-steering design of the maze (hybrid RL latent, consistency weight 1; the
+  terminal frame is not scored, as measured) with ``kl_weight=0.1`` and ``rl_weight=1``:
+  with the free energy's full KL weight the posterior carried almost nothing (KL 0.2-0.5
+  nats), the consistency term then had no latent to tie the action to and the habit never
+  learned (success 0.00 at every consistency weight tried, 0.01 to 10); at 0.1 the latent
+  carries the movement (KL ~6.7 nats), the world model's predicted move and the actor's
+  action correlate (+0.92 over prior latents, -0.88 with the original method) and
+  goal-directed control beats the habit (README, Results). ``preset=original`` is the paper's
+  method: ``rl_weight=0.1``, because at 1.0 without the consistency term the posterior
+  collapsed onto the prior (KL ~0.002 after 1,500 updates) and the RNN state carried no
+  position at all.
 - ``observe_visited``: with the position alone the habit learned only the nearer goal (success
   0.55-0.60 in 6 runs of 12-24k frames: the critic rated the wrong goal's corner as if the goal
   could still pay, i.e. the LSTM had not learned to remember the visit); with the flags the
@@ -98,12 +99,13 @@ class ModelConfig:
     decoder_min_scale: float = 0.01  # floor of the Gaussian likelihood's scale
     sac_hidden: tuple[int, ...] = (64, 64)
     kl_weight: float = 0.1  # on the KL of Eq. (5); see the module docstring
-    # latent steering (README "Design decisions"): the maze's hybrid design; preset=original
+    # latent steering (README "Design decisions"): the maze's hybrid design (without the
+    # terminal frame scored); preset=original
     # is the paper's method
     rl_latent: Literal["prior", "acting", "hybrid"] = "hybrid"
     consistency_weight: float = 1.0
     consistency_trains_actor: bool = True
-    score_last_frame: bool = True
+    score_last_frame: bool = False  # as measured (README, Results); the maze's design scores it
 
 
 @dataclass(frozen=True)

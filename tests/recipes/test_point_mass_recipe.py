@@ -25,7 +25,7 @@ def test_the_default_is_the_steering_design_and_preset_original_the_papers_metho
     default, original = recipe.parse_config([]), recipe.parse_config(["preset=original"])
     m, o = default.model, default.optim
     assert (m.rl_latent, m.consistency_weight, m.score_last_frame, m.kl_weight, o.rl_weight) \
-        == ("hybrid", 1.0, True, 0.1, 1.0)
+        == ("hybrid", 1.0, False, 0.1, 1.0)
     m, o = original.model, original.optim
     assert (m.rl_latent, m.consistency_weight, m.score_last_frame, m.kl_weight, o.rl_weight) \
         == ("prior", 0.0, False, 1.0, 0.1)
