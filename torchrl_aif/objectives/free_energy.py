@@ -130,7 +130,8 @@ class FreeEnergyLoss(LossModule):
                 tensordict.set(keys.next_embedding,
                                torch.where(at_last, last_emb[:, None], shifted))
         if self.score_last_next:
-            kl, nll = self._with_last_next(out, nll, mask, next_obs[rows, last], last_emb)
+            kl, nll = self._with_last_next(out, nll, mask, rows, last, next_obs[rows, last],
+                                           last_emb)
         else:
             kl, nll = masked_mean(out.kl, mask), masked_mean(nll, mask)
         numel = self.world_model.decoder.event_numel
@@ -139,12 +140,12 @@ class FreeEnergyLoss(LossModule):
             "nll_per_element": nll.detach() / numel, "free_energy": (kl + nll).detach(),
         }, [])
 
-    def _with_last_next(self, out, nll, mask, x_last, last_emb):
-        """KL and NLL averaged over the valid entries plus one more frame per row: the next
-        observation of the row's last valid entry (valid entries are a prefix of the row)."""
+    def _with_last_next(self, out, nll, mask, rows, last, x_last, last_emb):
+        """KL and NLL averaged over the valid entries plus one more frame per row: ``x_last``,
+        the next observation of the row's last valid entry ``last`` (valid entries are a prefix
+        of the row), whose embedding is ``last_emb``."""
         wm = self.world_model
         B, T = out.kl.shape[:2]
-        rows, last = last_valid(mask, B, T, out.kl.device)
         if mask is None:
             mask = torch.ones(B, T, dtype=torch.bool, device=out.kl.device)
         mask = mask.reshape(B, T).to(torch.bool)
