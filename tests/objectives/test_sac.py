@@ -123,3 +123,24 @@ def test_joint_loss_set_keys_reaches_the_free_energy_and_renamed_batches_give_eq
     assert "bh" in renamed.keys() and "belief_h" not in renamed.keys()
     for k in ("loss_kl", "loss_nll", "loss_qvalue", "loss_actor", "loss_value"):
         assert torch.equal(out[k], ref[k]), k
+
+
+@pytest.mark.parametrize("consistency_weight", [0.0, 1.0])
+def test_losses_declare_their_in_and_out_keys_and_print(consistency_weight):
+    torch.manual_seed(0)
+    wm = VariationalRNN.for_pixels(z_dim=4, hidden_size=H, embed_size=32)
+    agent = HabitualAgent(wm, action_dim=2, action_high=2.0, hidden=(32, 32),
+                          consistency_weight=consistency_weight)
+    out = agent.loss(_batch())
+    assert sorted(agent.loss.out_keys) == sorted(out.keys())
+    assert ("consistency" in " ".join(agent.loss.out_keys)) == (consistency_weight > 0)
+    assert agent.loss.free_energy.out_keys == [k for k in out.keys()
+                                               if k in agent.loss.free_energy.out_keys]
+    batch_keys = set(_batch().keys(True, True)) | {"h", "c"}
+    required = [k for k in agent.loss.in_keys if k != ("collector", "mask")]
+    assert set(required) <= batch_keys, set(required) - batch_keys
+    agent.loss.set_keys(observation="pixels")
+    assert "pixels" in agent.loss.in_keys and ("next", "pixels") in agent.loss.in_keys
+    sac_in = agent.sac.in_keys
+    assert sac_in[:3] == ["feature", "actor_feature", "action"]
+    assert "SACv1Loss" in repr(agent) and "FreeEnergyLoss" in repr(agent)

@@ -96,6 +96,18 @@ class FreeEnergyLoss(LossModule):
                       state_c=state_keys[1], mask=mask_key, belief_h=belief_keys[0],
                       belief_c=belief_keys[1])
 
+    @property
+    def in_keys(self) -> list[NestedKey]:
+        """The keys :meth:`forward` reads (``mask`` is optional; ``("next", observation)``
+        only with ``score_last_next`` or ``embed_next``)."""
+        k = self.tensor_keys
+        nxt = [("next", k.observation)] if self.score_last_next or self.embed_next else []
+        return [k.observation, k.state_h, k.state_c, k.mask, *nxt]
+
+    @property
+    def out_keys(self) -> list[str]:
+        return ["loss_kl", "loss_nll", "kl", "nll_per_element", "free_energy"]
+
     def _forward_value_estimator_keys(self, **kwargs) -> None:
         pass  # no value estimator
 

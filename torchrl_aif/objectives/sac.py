@@ -64,6 +64,18 @@ class SACv1Loss(LossModule):
 
     default_keys = _AcceptedKeys
 
+    @property
+    def in_keys(self) -> list[NestedKey]:
+        """The keys :meth:`forward` reads (``actor_feature`` and ``mask`` are optional)."""
+        k = self.tensor_keys
+        return [k.feature, k.actor_feature, k.action, ("next", k.next_feature),
+                ("next", k.reward), ("next", k.terminated), k.mask]
+
+    @property
+    def out_keys(self) -> list[str]:
+        return ["loss_qvalue", "loss_actor", "loss_value", "loss_alpha", "alpha", "entropy",
+                "q_mean"]
+
     def __init__(self, actor: TanhGaussianActorHead, qvalue: QValueHead, value: ValueHead,
                  gamma: float = 0.8, target_entropy="auto", init_alpha: float = 1.0,
                  tau: float = 0.005):
@@ -216,6 +228,20 @@ class JointWorldModelSACLoss(LossModule):
         self.consistency_trains_actor = bool(consistency_trains_actor)
         self.set_keys(observation=observation_key, action=action_key, reward=reward_key,
                       terminated=terminated_key, mask=mask_key, z=z_key)
+
+    @property
+    def in_keys(self) -> list[NestedKey]:
+        """The keys :meth:`forward` reads (``mask`` is optional; ``z`` only with
+        ``rl_latent`` "acting" or "hybrid")."""
+        k = self.tensor_keys
+        keys = [k.observation, k.state_h, k.state_c, k.action, ("next", k.observation),
+                ("next", k.reward), ("next", k.terminated), k.mask]
+        return keys + ([k.z] if self.rl_latent != "prior" else [])
+
+    @property
+    def out_keys(self) -> list[str]:
+        extra = ["loss_consistency"] if self.consistency_weight > 0 else []
+        return self.free_energy.out_keys + self.sac.out_keys + extra
 
     def _forward_value_estimator_keys(self, **kwargs) -> None:
         shared = {k: getattr(self.tensor_keys, k) for k in self._SHARED if k in kwargs}
