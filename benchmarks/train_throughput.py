@@ -10,7 +10,8 @@ rounds (medians reported), so load on the machine affects both alike:
 - ``current``: the prior evaluated step by step in the filter, the burn-in computing the
   prior and KL it does not use, every next frame re-encoded and re-filtered for ``s_{t+1}``;
 - ``new``: the prior batched over the slice after the recurrence, the burn-in without prior
-  and KL, each frame encoded once (the next frames' embeddings taken from the slice's own),
+  and KL and encoding only its prefixes' frames (not the window's padding), each frame
+  encoded once (the next frames' embeddings taken from the slice's own),
   the Adam step fused (the defaults); with ``--reuse-filter`` also ``s_{t+1}`` taken from the
   filtered slice (only each row's last next frame filtered), an option that is off by default.
 
@@ -53,6 +54,7 @@ def set_variant(updater: JointUpdater, fast: bool) -> None:
     updater.agent.loss.reuse_filter = fast and REUSE
     updater.agent.loss.reuse_embeddings = fast
     updater.burn_in.with_kl = not fast
+    updater.burn_in.encode_valid_only = fast
     updater.fused = fast
 
 

@@ -68,6 +68,34 @@ def test_burn_in_state_equals_filtering_the_whole_episode():
     assert checked > 0  # some slices did start mid-episode
 
 
+
+def test_burn_in_encodes_only_the_prefix_frames_and_gives_the_same_sampled_states():
+    torch.manual_seed(0)
+    wm = VariationalRNN.for_vectors(3, z_dim=2, hidden_size=HIDDEN, embed_size=16)
+    rb = make_sequence_replay_buffer(1000, num_slices=8, slice_len=8)
+    rb.extend(torch.cat(_episodes([30, 25, 40])))
+    torch.manual_seed(3)
+    batch = rb.sample()
+    rows = []
+    hook = wm.encoder.register_forward_hook(
+        lambda m, args, out: rows.append(out.shape[:-1].numel()))
+    states = {}
+    for valid_only in (False, True):
+        burn_in = BurnIn(wm, rb, sample=True)
+        burn_in.encode_valid_only = valid_only
+        rows.clear()
+        torch.manual_seed(5)
+        out = burn_in(batch.clone())
+        states[valid_only] = (out["h"][:, 0], out["c"][:, 0], list(rows))
+    hook.remove()
+    offsets = batch["step_count"][:, 0].reshape(-1)
+    assert states[True][2] == [int(offsets.sum())]  # one call on the prefixes' frames
+    assert states[False][2] == [8 * int(offsets.max())]  # the whole window
+    assert int(offsets.sum()) < 8 * int(offsets.max())
+    torch.testing.assert_close(states[True][0], states[False][0], atol=1e-6, rtol=1e-6)
+    torch.testing.assert_close(states[True][1], states[False][1], atol=1e-6, rtol=1e-6)
+
+
 def test_burn_in_as_a_buffer_transform_gives_the_same_batches_as_calling_it():
     wm = VariationalRNN.for_vectors(3, z_dim=2, hidden_size=HIDDEN, embed_size=16)
     batches = []

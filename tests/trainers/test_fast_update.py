@@ -35,10 +35,12 @@ def _setup():
 
 def _losses(agent, rb, batch, fast: bool):
     agent.world_model.batched_prior = fast
+    agent.world_model.fused_recurrence = fast
     agent.loss.reuse_filter = fast
     agent.loss.sample = False
     burn_in = BurnIn(agent.world_model, rb, sample=False)
     burn_in.with_kl = not fast
+    burn_in.encode_valid_only = fast
     agent.zero_grad(set_to_none=True)
     torch.manual_seed(5)  # the SAC actor's action noise: the only random draw left
     out = agent.loss(burn_in(batch.clone()))
@@ -76,6 +78,40 @@ def test_the_fast_filter_gives_the_step_by_step_states_and_kl():
     states = wm.filter(obs, sample=False, with_kl=False)
     torch.testing.assert_close(states.h, a.h)
     assert states.kl is None
+
+
+def test_the_fused_recurrence_gives_the_eager_loops_states_and_gradients():
+    agent, rb = _setup()
+    wm = agent.world_model
+    obs = rb.storage[:40].get("observation").reshape(4, 10, 16, 16, 16)
+    is_init = torch.zeros(4, 10, dtype=torch.bool)
+    is_init[1, 3] = is_init[2, 0] = True
+    h0 = 0.1 * torch.randn(4, H)
+    results = []
+    for fused in (False, True):
+        wm.fused_recurrence = fused
+        wm.zero_grad(set_to_none=True)
+        out = wm.filter(obs, h0, torch.zeros(4, H), is_init=is_init, sample=False)
+        (out.h.square().sum() + out.kl.sum() + out.z.sum()).backward()
+        results.append((out, {n: p.grad.clone() for n, p in wm.named_parameters()
+                              if p.grad is not None}))
+    (a, ga), (b, gb) = results
+    for f in ("h", "c", "z", "posterior_loc", "posterior_scale", "prior_loc", "kl"):
+        torch.testing.assert_close(getattr(b, f), getattr(a, f), rtol=1e-5, atol=1e-6)
+    assert ga.keys() == gb.keys() and "posterior.head.net.0.weight" in ga
+    for n in ga:
+        torch.testing.assert_close(gb[n], ga[n], rtol=1e-4, atol=1e-6)
+    # the reset at is_init: row 2 starts from zeros whatever h0 was
+    torch.testing.assert_close(b.h[2], wm.filter(obs[2:3], sample=False).h[0])
+    # sampled: the same distribution, other draws; a posterior of another shape runs eagerly
+    torch.manual_seed(0)
+    sampled = wm.filter(obs, sample=True)
+    assert not torch.allclose(sampled.z, wm.filter(obs, sample=False).z)
+    assert wm._fused_parts() is not None
+    wm.posterior.head.net = torch.nn.Sequential(*wm.posterior.head.net[:2], torch.nn.Tanh(),
+                                                wm.posterior.head.net[2])
+    assert wm._fused_parts() is None
+    assert wm.filter(obs, sample=False).h.shape == (4, 10, H)
 
 
 @pytest.mark.parametrize("consistency_weight, score_last", [(0.0, False), (0.0, True),

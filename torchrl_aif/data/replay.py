@@ -259,6 +259,10 @@ class BurnIn:
         #: the burn-in needs only the states: no prior, no KL (``True``: compute them anyway,
         #: the earlier cost)
         self.with_kl = False
+        #: encode only the prefixes' frames, not the padding of the right-aligned window
+        #: (the same states: the padding is reset away at each episode start); ``False``:
+        #: encode the whole window, the earlier cost
+        self.encode_valid_only = True
 
     @torch.no_grad()
     def __call__(self, batch: TensorDictBase) -> TensorDictBase:
@@ -294,9 +298,18 @@ class BurnIn:
         ok_step = (prefix.get(self.step_count_key).reshape(B, K) == expected) | ~valid
         intact = (ok_traj & ok_step).all(-1)
         is_init = lag[None, :] == offset[:, None]
-        out = self.world_model.filter(prefix.get(self.observation_key).to(device), h, c,
-                                      is_init=is_init.to(device), sample=self.sample,
-                                      with_kl=self.with_kl)
+        observations = prefix.get(self.observation_key).to(device)
+        embeddings = None
+        if self.encode_valid_only:
+            # the window's padding (before each row's episode start) is discarded by the reset
+            # at is_init: encode only the frames of the prefixes
+            valid_d = valid.to(device)
+            embed = self.world_model.encoder(observations[valid_d])
+            embeddings = embed.new_zeros(B, K, embed.shape[-1])
+            embeddings[valid_d] = embed
+        out = self.world_model.filter(observations, h, c, is_init=is_init.to(device),
+                                      sample=self.sample, with_kl=self.with_kl,
+                                      embeddings=embeddings)
         has_prefix = (offset > 0).to(device)[:, None]
         h_new = torch.where(has_prefix, out.h[:, -1], torch.zeros_like(out.h[:, -1]))
         c_new = torch.where(has_prefix, out.c[:, -1], torch.zeros_like(out.c[:, -1]))

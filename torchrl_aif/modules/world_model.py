@@ -21,6 +21,8 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from torchrl_aif.modules._fused import posterior_recurrence
+
 __all__ = [
     "BernoulliDecoder",
     "ConvEncoder",
@@ -342,6 +344,25 @@ class VariationalRNN(nn.Module):
     #: (the same values as step by step, fewer and larger matmuls). ``False``: step by step.
     batched_prior: bool = True
 
+    #: Run the filter's recurrence (posterior and LSTM) as one TorchScript loop, the
+    #: posterior's embedding half computed for all steps in one matmul, where the parts have
+    #: the default structure (posterior ``Linear - ReLU - Linear``, an ``nn.LSTMCell`` with
+    #: biases; otherwise the eager loop runs). The same values up to float rounding (test);
+    #: the posterior noise is drawn for all steps at once, so a seeded run draws other
+    #: samples than the eager loop. ``False``: the eager loop.
+    fused_recurrence: bool = True
+
+    def _fused_parts(self):
+        net = getattr(getattr(self.posterior, "head", None), "net", None)
+        cell = getattr(self.rnn, "cell", None)
+        if (type(self.posterior) is not LatentPosterior or type(self.rnn) is not RecurrentStep
+                or not isinstance(net, nn.Sequential) or len(net) != 3
+                or not isinstance(net[0], nn.Linear) or not isinstance(net[1], nn.ReLU)
+                or not isinstance(net[2], nn.Linear) or net[0].bias is None
+                or net[2].bias is None or type(cell) is not nn.LSTMCell or not cell.bias):
+            return None
+        return net[0].weight, net[0].bias, net[2].weight, net[2].bias, cell
+
     def filter(self, observations, h=None, c=None, is_init=None, sample=True,
                with_kl: bool = True, embeddings=None) -> FilterOutput:
         """Filter ``[B, T, *obs]`` observations with the posterior from state ``(h, c)``.
@@ -373,6 +394,21 @@ class VariationalRNN(nn.Module):
                 outs.append(out)
             return FilterOutput(*(torch.stack([getattr(o, f) for o in outs], 1)
                                   for f in FilterOutput.__dataclass_fields__))
+        fused = self._fused_parts() if self.fused_recurrence else None
+        if fused is not None:  # the same recurrence as one TorchScript loop
+            w1, b1, w2, b2, cell = fused
+            H = h.shape[-1]
+            pre = F.linear(embeddings, w1[:, H:], b1)  # the embedding half, all steps at once
+            noise = (torch.randn(B, T, self.z_dim, device=h.device, dtype=h.dtype) if sample
+                     else torch.zeros(B, T, self.z_dim, device=h.device, dtype=h.dtype))
+            hs, cs, zs, post_loc, post_scale, prev = posterior_recurrence(
+                h, c, pre, is_init, noise, w1[:, :H], w2, b2, cell.weight_ih, cell.weight_hh,
+                cell.bias_ih, cell.bias_hh, float(self.posterior.head.min_scale))
+            prior_loc = prior_scale = kl = None
+            if with_kl:
+                prior_loc, prior_scale = self.prior(prev)
+                kl = gaussian_kl(post_loc, post_scale, prior_loc, prior_scale)
+            return FilterOutput(hs, cs, zs, post_loc, post_scale, prior_loc, prior_scale, kl)
         prev, hs, cs, zs, locs, scales = [], [], [], [], [], []
         for t in range(T):  # the recurrence: posterior and LSTM only
             if is_init is not None:
