@@ -11,9 +11,10 @@ rounds (medians reported), so load on the machine affects both alike:
   prior and KL it does not use, every next frame re-encoded and re-filtered for ``s_{t+1}``;
 - ``new``: the prior batched over the slice after the recurrence, the posterior recurrence as
   one TorchScript loop, the burn-in without prior and KL and encoding only its prefixes' frames
-  (not the window's padding), each frame encoded once (the next frames' embeddings taken from the slice's own),
-  the Adam step fused (the defaults); with ``--reuse-filter`` also ``s_{t+1}`` taken from the
-  filtered slice (only each row's last next frame filtered), an option that is off by default.
+  (not the window's padding), each frame encoded once (the next frames' embeddings taken from
+  the slice's own), the Adam step fused (the defaults); with ``--reuse-filter`` also
+  ``s_{t+1}`` taken from the filtered slice (only each row's last next frame filtered), an
+  option that is off by default.
 
 ``--consistency-weight 1 --score-last-frame`` times the latent-steering configuration
 (README, Design decisions), where the re-encoded next frames also carry gradient.

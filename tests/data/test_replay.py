@@ -68,7 +68,6 @@ def test_burn_in_state_equals_filtering_the_whole_episode():
     assert checked > 0  # some slices did start mid-episode
 
 
-
 def test_burn_in_encodes_only_the_prefix_frames_and_gives_the_same_sampled_states():
     torch.manual_seed(0)
     wm = VariationalRNN.for_vectors(3, z_dim=2, hidden_size=HIDDEN, embed_size=16)

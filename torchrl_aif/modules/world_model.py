@@ -356,6 +356,7 @@ class VariationalRNN(nn.Module):
         net = getattr(getattr(self.posterior, "head", None), "net", None)
         cell = getattr(self.rnn, "cell", None)
         if (type(self.posterior) is not LatentPosterior or type(self.rnn) is not RecurrentStep
+                or type(self.posterior.head) is not DiagonalGaussian
                 or not isinstance(net, nn.Sequential) or len(net) != 3
                 or not isinstance(net[0], nn.Linear) or not isinstance(net[1], nn.ReLU)
                 or not isinstance(net[2], nn.Linear) or net[0].bias is None
@@ -404,29 +405,25 @@ class VariationalRNN(nn.Module):
             hs, cs, zs, post_loc, post_scale, prev = posterior_recurrence(
                 h, c, pre, is_init, noise, w1[:, :H], w2, b2, cell.weight_ih, cell.weight_hh,
                 cell.bias_ih, cell.bias_hh, float(self.posterior.head.min_scale))
-            prior_loc = prior_scale = kl = None
-            if with_kl:
-                prior_loc, prior_scale = self.prior(prev)
-                kl = gaussian_kl(post_loc, post_scale, prior_loc, prior_scale)
-            return FilterOutput(hs, cs, zs, post_loc, post_scale, prior_loc, prior_scale, kl)
-        prev, hs, cs, zs, locs, scales = [], [], [], [], [], []
-        for t in range(T):  # the recurrence: posterior and LSTM only
-            if is_init is not None:
-                keep = (~is_init[:, t]).unsqueeze(-1).to(h.dtype)
-                h, c = h * keep, c * keep
-            prev.append(h)
-            loc, scale = self.posterior(h, embeddings[:, t])
-            z = loc + scale * torch.randn_like(loc) if sample else loc
-            h, c = self.rnn(z, h, c)
-            hs.append(h), cs.append(c), zs.append(z), locs.append(loc), scales.append(scale)
-        stack = lambda xs: torch.stack(xs, 1)  # noqa: E731
-        post_loc, post_scale = stack(locs), stack(scales)
+        else:
+            steps = {k: [] for k in ("prev", "h", "c", "z", "loc", "scale")}
+            for t in range(T):  # the recurrence: posterior and LSTM only
+                if is_init is not None:
+                    keep = (~is_init[:, t]).unsqueeze(-1).to(h.dtype)
+                    h, c = h * keep, c * keep
+                steps["prev"].append(h)
+                loc, scale = self.posterior(h, embeddings[:, t])
+                z = loc + scale * torch.randn_like(loc) if sample else loc
+                h, c = self.rnn(z, h, c)
+                for k, v in (("h", h), ("c", c), ("z", z), ("loc", loc), ("scale", scale)):
+                    steps[k].append(v)
+            prev, hs, cs, zs, post_loc, post_scale = (torch.stack(steps[k], 1) for k in (
+                "prev", "h", "c", "z", "loc", "scale"))
         prior_loc = prior_scale = kl = None
         if with_kl:
-            prior_loc, prior_scale = self.prior(stack(prev))
+            prior_loc, prior_scale = self.prior(prev)
             kl = gaussian_kl(post_loc, post_scale, prior_loc, prior_scale)
-        return FilterOutput(stack(hs), stack(cs), stack(zs), post_loc, post_scale, prior_loc,
-                            prior_scale, kl)
+        return FilterOutput(hs, cs, zs, post_loc, post_scale, prior_loc, prior_scale, kl)
 
     def imagine(self, h, c, horizon: int | None = None, z=None, sample=True):
         """Roll the model forward from ``(h, c)`` with the prior, or with given ``z [B, N, z]``.
