@@ -40,6 +40,16 @@ def test_bad_config_keys_and_values_are_errors_naming_the_key(arg, message):
     assert message in out.stderr
 
 
+def test_target_entropy_sets_the_temperature_target_and_defaults_to_minus_action_dims():
+    from torchrl_aif.trainers.maze import load_layout, make_agent, make_eval_env, parse_config
+
+    for overrides, expected in (([], -2.0), (["optim.target_entropy=-0.614"], -0.614)):
+        cfg = parse_config(["preset=smoke", *overrides])
+        env = make_eval_env(cfg, load_layout(cfg))
+        assert make_agent(cfg, env).sac.target_entropy == pytest.approx(expected)
+        env.close()
+
+
 def test_smoke_preset_runs_end_to_end_and_writes_its_outputs(tmp_path):
     run_dir = tmp_path / "smoke"
     out = _run("preset=smoke", "logger=csv", f"run_dir={run_dir}", "progress=false")

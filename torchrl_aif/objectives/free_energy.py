@@ -9,7 +9,11 @@ from tensordict import TensorDict, TensorDictBase
 from tensordict.utils import NestedKey
 from torchrl.objectives import LossModule
 
-from torchrl_aif.modules.world_model import VariationalRNN, check_observation
+from torchrl_aif.modules.world_model import (
+    VariationalRNN,
+    check_observation,
+    observation_to_float,
+)
 
 __all__ = ["FreeEnergyLoss", "last_valid", "masked_mean"]
 
@@ -121,9 +125,10 @@ class FreeEnergyLoss(LossModule):
         c0 = tensordict.get(keys.state_c)[:, 0]
         wm = self.world_model
         check_observation(obs, wm.obs_shape)
-        emb = wm.encoder(obs)
-        out = wm.filter(obs, h0, c0, sample=self.sample, embeddings=emb)
-        nll = -wm.decoder.log_prob(wm.decoder(out.h), obs)
+        x = observation_to_float(obs)  # once, for the encoder and the likelihood's target
+        emb = wm.encoder(x)
+        out = wm.filter(x, h0, c0, sample=self.sample, embeddings=emb)
+        nll = -wm.decoder.log_prob(wm.decoder(out.h), x)
         tensordict.set(keys.belief_h, out.h)
         tensordict.set(keys.belief_c, out.c)
         mask = tensordict.get(keys.mask, None)

@@ -60,6 +60,9 @@ class OptimConfig:
     tau: float = 0.005  # Polyak factor of the target V (Haarnoja et al.)
     init_alpha: float = 1.0
     max_grad_norm: float | None = 100.0  # global-norm clip of the joint gradient; none = off
+    # SAC's temperature target, in nats of the scaled action; none: -|A| (README "Design
+    # decisions": in the maze's [-2, 2]^2 box that is 2 log 2 below the unit-box -|A|)
+    target_entropy: float | None = None
 
 
 @dataclass(frozen=True)
@@ -221,13 +224,16 @@ def make_agent(cfg: Config, env) -> HabitualAgent:
     action = env.action_spec
     world_model = VariationalRNN.for_pixels(obs_shape, z_dim=m.z_dim, hidden_size=m.hidden_size,
                                             embed_size=m.embed_size, mlp_size=m.mlp_size)
-    return HabitualAgent(world_model, action_dim=action.shape[-1],
-                         action_high=float(action.space.high.max()), gamma=o.gamma,
-                         hidden=m.sac_hidden, ou_theta=cfg.collector.ou_theta,
-                         kl_weight=m.kl_weight, tau=o.tau, init_alpha=o.init_alpha,
-                         rl_latent=m.rl_latent, consistency_weight=m.consistency_weight,
-                         score_last_next=m.score_last_frame,
-                         consistency_trains_actor=m.consistency_trains_actor).to(cfg.device)
+    agent = HabitualAgent(world_model, action_dim=action.shape[-1],
+                          action_high=float(action.space.high.max()), gamma=o.gamma,
+                          hidden=m.sac_hidden, ou_theta=cfg.collector.ou_theta,
+                          kl_weight=m.kl_weight, tau=o.tau, init_alpha=o.init_alpha,
+                          rl_latent=m.rl_latent, consistency_weight=m.consistency_weight,
+                          score_last_next=m.score_last_frame,
+                          consistency_trains_actor=m.consistency_trains_actor).to(cfg.device)
+    if o.target_entropy is not None:
+        agent.sac.target_entropy = float(o.target_entropy)
+    return agent
 
 
 def run_layout(run_dir: Path, train_cfg) -> MazeLayout:
