@@ -1,0 +1,90 @@
+"""The habit's second leg: started inside one goal area while the other is effective, does the
+habitual agent go on to the other goal?
+
+A habit that visits both goals goes to one first and, when that one does not pay, on to the
+other. This probe puts the robot at ``--starts`` positions inside each goal area (the area's
+centre plus a uniform offset of at most ``--jitter`` per axis, drawn with ``--seed``), makes the
+*other* goal effective and plays the habit deterministically for ``--steps`` steps from a fresh
+recurrent state. It prints, per leg (``from->to``), the success rate and the mean steps of the
+successes. A fresh start is not the state the habit is in when it arrives on its own: an agent
+can pass the probe and still stop at its first goal in whole episodes (README, Results).
+
+    python scripts/second_leg.py agents/hybrid-seed0-100k.pt agents/hybrid-seed2-100k.pt
+    python scripts/second_leg.py runs/hybrid/default/seed0 --starts 20 --json legs.json
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import numpy as np
+import torch
+from torchrl.envs.utils import ExplorationType, set_exploration_type
+
+from torchrl_aif.trainers.maze import load_agent_file, load_run
+
+
+def second_legs(agent, env, layout, starts: int = 10, steps: int = 30, jitter: float = 1.0,
+                seed: int = 0) -> dict:
+    """``{"<from>-><to>": {"success_rate", "steps_to_success", "starts"}}`` for every ordered
+    pair of the layout's goals."""
+    if starts < 1 or steps < 1:
+        raise ValueError(f"starts and steps must be >= 1, got {starts} and {steps}")
+    half = min(g.half_size for g in layout.goals)
+    if not 0.0 <= jitter <= half:
+        raise ValueError(f"jitter must lie in [0, {half}] (inside the goal areas), got {jitter}")
+    rng = np.random.default_rng(seed)
+    policy = agent.policy()
+    out = {}
+    with set_exploration_type(ExplorationType.DETERMINISTIC), torch.no_grad():
+        for start_goal in layout.goals:
+            for goal in layout.goals:
+                if goal is start_goal:
+                    continue
+                lengths = []
+                for _ in range(starts):
+                    x, y = np.asarray(start_goal.center) + rng.uniform(-jitter, jitter, 2)
+                    td = env.reset(options={"goal": goal.name, "position": (float(x), float(y))})
+                    rollout = env.rollout(steps, policy, auto_reset=False, tensordict=td,
+                                          break_when_any_done=True)
+                    if bool(rollout["next", "terminated"].any()):
+                        lengths.append(rollout.shape[-1])
+                out[f"{start_goal.name}->{goal.name}"] = {
+                    "success_rate": len(lengths) / starts,
+                    "steps_to_success": float(np.mean(lengths)) if lengths else None,
+                    "starts": starts}
+    return out
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("agents", nargs="+", help="released agents (.pt) or run directories")
+    parser.add_argument("--starts", type=int, default=10, help="starts per goal area")
+    parser.add_argument("--steps", type=int, default=30)
+    parser.add_argument("--jitter", type=float, default=1.0)
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--json", default=None, help="also write the results here")
+    args = parser.parse_args(argv)
+    torch.set_num_threads(1)
+    results = {}
+    for spec in args.agents:
+        path = Path(spec)
+        cfg, agent, env, frames = load_agent_file(path) if path.is_file() else load_run(path)
+        layout = env.base_env._env.unwrapped.layout
+        legs = second_legs(agent, env, layout, args.starts, args.steps, args.jitter, args.seed)
+        env.close()
+        results[spec] = {"frames": frames, "legs": legs}
+        cells = ", ".join(
+            f"{leg} {r['success_rate']:.2f}" + (f" ({r['steps_to_success']:.1f} steps)"
+                                               if r["steps_to_success"] is not None else "")
+            for leg, r in legs.items())
+        print(f"{spec} ({frames} frames): {cells}", flush=True)
+    if args.json:
+        Path(args.json).write_text(json.dumps(results, indent=2))
+    return results
+
+
+if __name__ == "__main__":
+    main()

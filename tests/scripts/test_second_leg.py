@@ -1,0 +1,43 @@
+"""The second-leg probe (scripts/second_leg.py) on a released agent."""
+
+import importlib.util
+from pathlib import Path
+
+import pytest
+
+from torchrl_aif.trainers.maze import load_agent_file
+
+ROOT = Path(__file__).resolve().parents[2]
+_spec = importlib.util.spec_from_file_location("second_leg", ROOT / "scripts" / "second_leg.py")
+second_leg = importlib.util.module_from_spec(_spec)
+_spec.loader.exec_module(second_leg)
+
+
+@pytest.fixture(scope="module")
+def seed3_40k():
+    cfg, agent, env, frames = load_agent_file(ROOT / "agents" / "hybrid-seed3-40k.pt")
+    yield agent, env, env.base_env._env.unwrapped.layout
+    env.close()
+
+
+def test_the_habit_that_goes_north_west_first_has_only_the_leg_on_to_south_east(seed3_40k):
+    # this agent's habit heads north-west first (README, Results): its learned second leg is
+    # north-west -> south-east, from every start inside the north-west area; the other, never
+    # needed by its habit, from none
+    agent, env, layout = seed3_40k
+    legs = second_leg.second_legs(agent, env, layout, starts=3, steps=30, seed=0)
+    assert set(legs) == {"south_east->north_west", "north_west->south_east"}
+    assert legs["north_west->south_east"]["success_rate"] == 1.0
+    assert 5 <= legs["north_west->south_east"]["steps_to_success"] <= 20
+    assert legs["south_east->north_west"] == {"success_rate": 0.0, "steps_to_success": None,
+                                              "starts": 3}
+
+
+@pytest.mark.parametrize("kwargs, message", [
+    ({"starts": 0}, "starts and steps must be >= 1"),
+    ({"jitter": 2.0}, r"jitter must lie in \[0, 1.5\]"),
+])
+def test_bad_probe_settings_are_errors_naming_them(seed3_40k, kwargs, message):
+    agent, env, layout = seed3_40k
+    with pytest.raises(ValueError, match=message):
+        second_leg.second_legs(agent, env, layout, **kwargs)
