@@ -7,9 +7,13 @@ centre plus a uniform offset of at most ``--jitter`` per axis, drawn with ``--se
 *other* goal effective and plays the habit deterministically for ``--steps`` steps from a fresh
 recurrent state. It prints, per leg (``from->to``), the success rate and the mean steps of the
 successes. A fresh start is not the state the habit is in when it arrives on its own: an agent
-can pass the probe and still stop at its first goal in whole episodes (README, Results).
+can pass the probe and still stop at its first goal in whole episodes. ``--episodes N`` also
+plays N whole habit episodes per effective goal and, of those that enter the other goal first,
+counts how many go on to the effective one, as played and with the carried recurrent state
+zeroed at the step of arrival (README, Results).
 
     python scripts/second_leg.py agents/hybrid-seed0-100k.pt agents/hybrid-seed2-100k.pt
+    python scripts/second_leg.py agents/hybrid-seed2-100k.pt --episodes 10
     python scripts/second_leg.py runs/hybrid/default/seed0 --starts 20 --json legs.json
 """
 
@@ -21,7 +25,7 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from torchrl.envs.utils import ExplorationType, set_exploration_type
+from torchrl.envs.utils import ExplorationType, set_exploration_type, step_mdp
 
 from torchrl_aif.trainers.maze import load_agent_file, load_run
 
@@ -58,6 +62,50 @@ def second_legs(agent, env, layout, starts: int = 10, steps: int = 30, jitter: f
     return out
 
 
+def after_arrival(agent, env, layout, episodes: int = 10, seed: int = 0,
+                  state_keys=("h", "c")) -> dict:
+    """Whole habit episodes from the start area, each goal made effective in turn: of those that
+    enter the other goal first, the share that goes on to the effective one, as played and with
+    the carried recurrent state zeroed at the step of arrival (the same episodes: the env is
+    seeded alike and the habit is deterministic up to there).
+
+    ``{"<goal>": {"entered_other_first", "success", "success_state_zeroed"}}``; the rates are
+    ``None`` where no episode entered the other goal first."""
+    if episodes < 1:
+        raise ValueError(f"episodes must be >= 1, got {episodes}")
+    names = [g.name for g in layout.goals]
+    policy = agent.policy()
+    out = {}
+    for goal in names:
+        others = [i for i, n in enumerate(names) if n != goal]
+        wins = {}
+        for zero_state in (False, True):
+            env.set_seed(seed)
+            entered, won = 0, 0
+            with set_exploration_type(ExplorationType.DETERMINISTIC), torch.no_grad():
+                for _ in range(episodes):
+                    td = env.reset(options={"goal": goal})
+                    arrived = False
+                    for _ in range(layout.max_steps):
+                        if not arrived and bool(td["visited"][others].any()):
+                            arrived = True
+                            entered += 1
+                            if zero_state:
+                                for key in state_keys:
+                                    td[key].zero_()
+                        td = env.step(policy(td))
+                        if bool(td["next", "done"]):
+                            won += arrived and bool(td["next", "terminated"])
+                            break
+                        td = step_mdp(td)
+            wins[zero_state] = (entered, won)
+        entered = wins[False][0]
+        out[goal] = {"entered_other_first": entered,
+                     "success": wins[False][1] / entered if entered else None,
+                     "success_state_zeroed": wins[True][1] / entered if entered else None}
+    return out
+
+
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("agents", nargs="+", help="released agents (.pt) or run directories")
@@ -65,6 +113,9 @@ def main(argv=None):
     parser.add_argument("--steps", type=int, default=30)
     parser.add_argument("--jitter", type=float, default=1.0)
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--episodes", type=int, default=0,
+                        help="also whole episodes per goal, as played and with the state zeroed "
+                             "on arrival at the other goal (after_arrival)")
     parser.add_argument("--json", default=None, help="also write the results here")
     args = parser.parse_args(argv)
     torch.set_num_threads(1)
@@ -74,13 +125,21 @@ def main(argv=None):
         cfg, agent, env, frames = load_agent_file(path) if path.is_file() else load_run(path)
         layout = env.base_env._env.unwrapped.layout
         legs = second_legs(agent, env, layout, args.starts, args.steps, args.jitter, args.seed)
-        env.close()
         results[spec] = {"frames": frames, "legs": legs}
+        if args.episodes:
+            arrivals = after_arrival(agent, env, layout, args.episodes, args.seed)
+            results[spec]["after_arrival"] = arrivals
         cells = ", ".join(
             f"{leg} {r['success_rate']:.2f}" + (f" ({r['steps_to_success']:.1f} steps)"
                                                if r["steps_to_success"] is not None else "")
             for leg, r in legs.items())
         print(f"{spec} ({frames} frames): {cells}", flush=True)
+        for goal, r in results[spec].get("after_arrival", {}).items():
+            rates = ("-" if r["success"] is None else
+                     f"{r['success']:.2f}, state zeroed on arrival {r['success_state_zeroed']:.2f}")
+            print(f"  {goal} effective, {r['entered_other_first']} of {args.episodes} episodes "
+                  f"entered the other goal first; of those reaching {goal}: {rates}", flush=True)
+        env.close()
     if args.json:
         Path(args.json).write_text(json.dumps(results, indent=2))
     return results

@@ -41,3 +41,17 @@ def test_bad_probe_settings_are_errors_naming_them(seed3_40k, kwargs, message):
     agent, env, layout = seed3_40k
     with pytest.raises(ValueError, match=message):
         second_leg.second_legs(agent, env, layout, **kwargs)
+
+
+def test_whole_episodes_count_the_onward_leg_after_the_habit_arrives_on_its_own(seed3_40k):
+    # south-east effective: the habit enters north-west first in every episode and goes on to
+    # south-east, with or without its state zeroed there; north-west effective: it never
+    # enters south-east first, so there is no rate to give
+    agent, env, layout = seed3_40k
+    out = second_leg.after_arrival(agent, env, layout, episodes=3, seed=0)
+    assert out["south_east"] == {"entered_other_first": 3, "success": 1.0,
+                                 "success_state_zeroed": 1.0}
+    assert out["north_west"] == {"entered_other_first": 0, "success": None,
+                                 "success_state_zeroed": None}
+    with pytest.raises(ValueError, match="episodes must be >= 1"):
+        second_leg.after_arrival(agent, env, layout, episodes=0)
