@@ -232,9 +232,9 @@ def make_agent(cfg: Config, obs_dim: int) -> HabitualAgent:
                           kl_weight=m.kl_weight, tau=o.tau, init_alpha=o.init_alpha,
                           rl_latent=m.rl_latent, consistency_weight=m.consistency_weight,
                           score_last_next=m.score_last_frame,
-                          consistency_trains_actor=m.consistency_trains_actor)
-    agent.sac.target_entropy = (o.target_entropy if o.target_entropy is not None
-                                else -2.0 * (1.0 - math.log(cfg.env.max_step)))
+                          consistency_trains_actor=m.consistency_trains_actor,
+                          target_entropy=(o.target_entropy if o.target_entropy is not None
+                                          else -2.0 * (1.0 - math.log(cfg.env.max_step))))
     agent.loss.rl_weight = o.rl_weight
     return agent
 

@@ -27,13 +27,15 @@ import numpy as np
 import torch
 from torchrl.envs.utils import ExplorationType, set_exploration_type, step_mdp
 
+from torchrl_aif.envs import unwrap_maze
 from torchrl_aif.trainers.maze import load_agent_file, load_run
 
 
-def second_legs(agent, env, layout, starts: int = 10, steps: int = 30, jitter: float = 1.0,
+def second_legs(agent, env, starts: int = 10, steps: int = 30, jitter: float = 1.0,
                 seed: int = 0) -> dict:
     """``{"<from>-><to>": {"success_rate", "steps_to_success", "starts"}}`` for every ordered
-    pair of the layout's goals."""
+    pair of the goals of ``env`` (a maze env, :func:`~torchrl_aif.envs.make_maze_env`)."""
+    layout = unwrap_maze(env).layout
     if starts < 1 or steps < 1:
         raise ValueError(f"starts and steps must be >= 1, got {starts} and {steps}")
     half = min(g.half_size for g in layout.goals)
@@ -62,7 +64,7 @@ def second_legs(agent, env, layout, starts: int = 10, steps: int = 30, jitter: f
     return out
 
 
-def after_arrival(agent, env, layout, episodes: int = 10, seed: int = 0,
+def after_arrival(agent, env, episodes: int = 10, seed: int = 0,
                   state_keys=("h", "c")) -> dict:
     """Whole habit episodes from the start area, each goal made effective in turn: of those that
     enter the other goal first, the share that goes on to the effective one, as played and with
@@ -73,6 +75,7 @@ def after_arrival(agent, env, layout, episodes: int = 10, seed: int = 0,
     ``None`` where no episode entered the other goal first."""
     if episodes < 1:
         raise ValueError(f"episodes must be >= 1, got {episodes}")
+    layout = unwrap_maze(env).layout
     names = [g.name for g in layout.goals]
     policy = agent.policy()
     out = {}
@@ -123,12 +126,10 @@ def main(argv=None):
     for spec in args.agents:
         path = Path(spec)
         cfg, agent, env, frames = load_agent_file(path) if path.is_file() else load_run(path)
-        layout = env.base_env._env.unwrapped.layout
-        legs = second_legs(agent, env, layout, args.starts, args.steps, args.jitter, args.seed)
+        legs = second_legs(agent, env, args.starts, args.steps, args.jitter, args.seed)
         results[spec] = {"frames": frames, "legs": legs}
         if args.episodes:
-            arrivals = after_arrival(agent, env, layout, args.episodes, args.seed)
-            results[spec]["after_arrival"] = arrivals
+            results[spec]["after_arrival"] = after_arrival(agent, env, args.episodes, args.seed)
         cells = ", ".join(
             f"{leg} {r['success_rate']:.2f}" + (f" ({r['steps_to_success']:.1f} steps)"
                                                if r["steps_to_success"] is not None else "")

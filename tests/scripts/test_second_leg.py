@@ -16,7 +16,7 @@ _spec.loader.exec_module(second_leg)
 @pytest.fixture(scope="module")
 def seed3_40k():
     cfg, agent, env, frames = load_agent_file(ROOT / "agents" / "hybrid-seed3-40k.pt")
-    yield agent, env, env.base_env._env.unwrapped.layout
+    yield agent, env
     env.close()
 
 
@@ -24,8 +24,8 @@ def test_the_habit_that_goes_north_west_first_has_only_the_leg_on_to_south_east(
     # this agent's habit heads north-west first (README, Results): its learned second leg is
     # north-west -> south-east, from every start inside the north-west area; the other, never
     # needed by its habit, from none
-    agent, env, layout = seed3_40k
-    legs = second_leg.second_legs(agent, env, layout, starts=3, steps=30, seed=0)
+    agent, env = seed3_40k
+    legs = second_leg.second_legs(agent, env, starts=3, steps=30, seed=0)
     assert set(legs) == {"south_east->north_west", "north_west->south_east"}
     assert legs["north_west->south_east"]["success_rate"] == 1.0
     assert 5 <= legs["north_west->south_east"]["steps_to_success"] <= 20
@@ -38,20 +38,20 @@ def test_the_habit_that_goes_north_west_first_has_only_the_leg_on_to_south_east(
     ({"jitter": 2.0}, r"jitter must lie in \[0, 1.5\]"),
 ])
 def test_bad_probe_settings_are_errors_naming_them(seed3_40k, kwargs, message):
-    agent, env, layout = seed3_40k
+    agent, env = seed3_40k
     with pytest.raises(ValueError, match=message):
-        second_leg.second_legs(agent, env, layout, **kwargs)
+        second_leg.second_legs(agent, env, **kwargs)
 
 
 def test_whole_episodes_count_the_onward_leg_after_the_habit_arrives_on_its_own(seed3_40k):
     # south-east effective: the habit enters north-west first in every episode and goes on to
     # south-east, with or without its state zeroed there; north-west effective: it never
     # enters south-east first, so there is no rate to give
-    agent, env, layout = seed3_40k
-    out = second_leg.after_arrival(agent, env, layout, episodes=3, seed=0)
+    agent, env = seed3_40k
+    out = second_leg.after_arrival(agent, env, episodes=3, seed=0)
     assert out["south_east"] == {"entered_other_first": 3, "success": 1.0,
                                  "success_state_zeroed": 1.0}
     assert out["north_west"] == {"entered_other_first": 0, "success": None,
                                  "success_state_zeroed": None}
     with pytest.raises(ValueError, match="episodes must be >= 1"):
-        second_leg.after_arrival(agent, env, layout, episodes=0)
+        second_leg.after_arrival(agent, env, episodes=0)

@@ -34,6 +34,8 @@ class HabitualAgent(nn.Module):
         gamma (float): discount, 0.8 in the paper. hidden (tuple): SAC MLP widths.
         ou_theta (float): inverse time-scale of the motor noise, 0.3 in the paper.
         kl_weight (float): weight of the KL term of the free energy.
+        target_entropy (float | "auto"): the temperature's target entropy, in nats of the
+            scaled action; ``"auto"`` is SAC's ``-|A|``.
         rl_latent, consistency_weight, score_last_next, consistency_trains_actor: the
             latent-steering options of
             :class:`~torchrl_aif.objectives.JointWorldModelSACLoss` (defaults: the original
@@ -44,7 +46,8 @@ class HabitualAgent(nn.Module):
                  gamma: float = 0.8, hidden=(256, 256), ou_theta: float = 0.3,
                  kl_weight: float = 1.0, tau: float = 0.005, init_alpha: float = 1.0,
                  rl_latent: str = "prior", consistency_weight: float = 0.0,
-                 score_last_next: bool = False, consistency_trains_actor: bool = True):
+                 score_last_next: bool = False, consistency_trains_actor: bool = True,
+                 target_entropy="auto"):
         super().__init__()
         feat = world_model.hidden_size
         self.world_model = world_model
@@ -52,7 +55,7 @@ class HabitualAgent(nn.Module):
         self.qvalue = QValueHead(feat, action_dim, hidden)
         self.value = ValueHead(feat, hidden)
         self.sac = SACv1Loss(self.actor, self.qvalue, self.value, gamma=gamma, tau=tau,
-                             init_alpha=init_alpha)
+                             init_alpha=init_alpha, target_entropy=target_entropy)
         self.loss = JointWorldModelSACLoss(world_model, self.sac, kl_weight=kl_weight,
                                            rl_latent=rl_latent,
                                            consistency_weight=consistency_weight,

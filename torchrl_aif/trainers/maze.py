@@ -224,16 +224,15 @@ def make_agent(cfg: Config, env) -> HabitualAgent:
     action = env.action_spec
     world_model = VariationalRNN.for_pixels(obs_shape, z_dim=m.z_dim, hidden_size=m.hidden_size,
                                             embed_size=m.embed_size, mlp_size=m.mlp_size)
-    agent = HabitualAgent(world_model, action_dim=action.shape[-1],
-                          action_high=float(action.space.high.max()), gamma=o.gamma,
-                          hidden=m.sac_hidden, ou_theta=cfg.collector.ou_theta,
-                          kl_weight=m.kl_weight, tau=o.tau, init_alpha=o.init_alpha,
-                          rl_latent=m.rl_latent, consistency_weight=m.consistency_weight,
-                          score_last_next=m.score_last_frame,
-                          consistency_trains_actor=m.consistency_trains_actor).to(cfg.device)
-    if o.target_entropy is not None:
-        agent.sac.target_entropy = float(o.target_entropy)
-    return agent
+    return HabitualAgent(world_model, action_dim=action.shape[-1],
+                         action_high=float(action.space.high.max()), gamma=o.gamma,
+                         hidden=m.sac_hidden, ou_theta=cfg.collector.ou_theta,
+                         kl_weight=m.kl_weight, tau=o.tau, init_alpha=o.init_alpha,
+                         rl_latent=m.rl_latent, consistency_weight=m.consistency_weight,
+                         score_last_next=m.score_last_frame,
+                         consistency_trains_actor=m.consistency_trains_actor,
+                         target_entropy="auto" if o.target_entropy is None
+                         else o.target_entropy).to(cfg.device)
 
 
 def run_layout(run_dir: Path, train_cfg) -> MazeLayout:
