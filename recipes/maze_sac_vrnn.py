@@ -150,7 +150,8 @@ def run(cfg: Config, run_dir: Path) -> dict:
     remaining = c.total_frames - counters["frames"]
     if remaining > 0:
         collector = Collector(
-            functools.partial(make_env, cfg, cfg.seed + 1000 * counters["resumes"], layout),
+            functools.partial(make_env, cfg, cfg.seed + 1000 * counters["resumes"], layout,
+                              train=True),
             policy,
             frames_per_batch=c.frames_per_batch, total_frames=remaining,
             policy_device=cfg.device, storing_device="cpu", env_device="cpu",

@@ -3,6 +3,7 @@
 import dataclasses
 import math
 import pickle
+import re
 import warnings
 
 import gymnasium as gym
@@ -196,6 +197,50 @@ def test_goal_drawn_uniformly_from_the_seeded_generator(env):
     first = [env.reset(seed=7)[1] for _ in range(2)]
     assert first[0]["goal_index"] == first[1]["goal_index"]
     assert np.array_equal(first[0]["position"], first[1]["position"])
+
+
+def test_goal_start_prob_starts_inside_the_other_goal_area_at_that_rate():
+    always = MazeEnv(goal_start_prob=1.0)
+    for seed in range(20):
+        _, info = always.reset(seed=seed)
+        other = NW if info["goal_index"] == SE else SE
+        assert PAPER.goals[other].contains(info["position"]), (seed, info)
+        assert info["visited"].tolist() == [other == SE, other == NW]
+        PAPER.check_position(info["position"])  # clear of walls
+    # a fixed position wins over the option
+    _, info = always.reset(seed=0, options={"position": (0.0, 0.0)})
+    assert info["position"].tolist() == [0.0, 0.0]
+    always.close()
+    half = MazeEnv(goal_start_prob=0.5)
+    rate = np.mean([half.reset(seed=s)[1]["visited"].any() for s in range(200)])
+    assert 0.4 < rate < 0.6  # 200 Bernoulli(0.5) draws: s.d. 0.035
+    half.close()
+
+
+def test_goal_start_prob_zero_draws_nothing_extra():
+    plain, zero = MazeEnv(), MazeEnv(goal_start_prob=0.0)
+    for seed in range(5):
+        a, b = plain.reset(seed=seed)[1], zero.reset(seed=seed)[1]
+        assert a["goal_index"] == b["goal_index"]
+        np.testing.assert_array_equal(a["position"], b["position"])
+    plain.close()
+    zero.close()
+
+
+@pytest.mark.parametrize("value, message", [
+    (-0.1, "goal_start_prob must be in [0, 1], got -0.1"),
+    (1.5, "goal_start_prob must be in [0, 1], got 1.5"),
+    ("often", "goal_start_prob must be a number in [0, 1], got 'often'"),
+])
+def test_bad_goal_start_prob_raises(value, message):
+    with pytest.raises(ValueError, match=re.escape(message)):
+        MazeEnv(goal_start_prob=value)
+
+
+def test_goal_start_prob_needs_two_goals():
+    one_goal = dataclasses.replace(PAPER, goals=PAPER.goals[:1])
+    with pytest.raises(ValueError, match="at least two goal areas"):
+        MazeEnv(layout=one_goal, goal_start_prob=0.5)
 
 
 def test_reset_options_fix_goal_and_position(env):

@@ -49,7 +49,11 @@ Reward and episode end
     The effective goal is drawn uniformly from ``self.np_random``, then the start position
     uniformly in ``layout.start_area``. ``options={"goal": name_or_index, "position": (x, y)}``
     fixes either; an unknown goal, a position outside the arena or inside a wall, or an unknown
-    option raises ``ValueError``.
+    option raises ``ValueError``. With ``goal_start_prob > 0`` (a training aid, not the paper's
+    start distribution), a reset that does not fix the position starts, with that probability,
+    uniformly inside one of the *other* goal areas (the robot clear of walls): episodes that
+    practise the onward leg after a goal that did not pay. At 0 (the default) no extra number is
+    drawn, so seeded episodes are the same as without the option.
 
 ``info`` (reset and step)
     ``position`` float32 [2]; ``goal_index`` int (into ``layout.goals``); ``goal`` its name;
@@ -127,6 +131,8 @@ class MazeEnv(gym.Env):
         render_size (int): width in pixels of the top-down picture. Default: 256.
         depth (bool): include each camera's depth channel (16 channels); False gives the
             12-channel RGB stack. Default: True.
+        goal_start_prob (float): probability that a reset without a fixed position starts
+            inside a goal area other than the effective one (see ``reset``). Default: 0.
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 4}
@@ -146,6 +152,7 @@ class MazeEnv(gym.Env):
         max_depth: float | None = None,
         render_size: int = 256,
         depth: bool = True,
+        goal_start_prob: float = 0.0,
     ):
         self.layout = MazeLayout.paper() if layout is None else layout
         if not isinstance(self.layout, MazeLayout):
@@ -164,6 +171,17 @@ class MazeEnv(gym.Env):
             substeps = math.ceil(MAX_ACTION * math.sqrt(2) / r)
         if int(substeps) != substeps or substeps < 1:
             raise ValueError(f"substeps must be a positive integer, got {substeps!r}")
+        try:
+            goal_start_prob = float(goal_start_prob)
+        except (TypeError, ValueError) as err:
+            raise ValueError(f"goal_start_prob must be a number in [0, 1], got "
+                             f"{goal_start_prob!r}") from err
+        if not 0.0 <= goal_start_prob <= 1.0:
+            raise ValueError(f"goal_start_prob must be in [0, 1], got {goal_start_prob!r}")
+        if goal_start_prob > 0 and len(self.layout.goals) < 2:
+            raise ValueError("goal_start_prob > 0 needs a layout with at least two goal areas "
+                             f"(this one has {len(self.layout.goals)})")
+        self.goal_start_prob = goal_start_prob
         self.render_mode = render_mode
         self.image_size, self.render_scale = int(image_size), int(render_scale)
         self.substeps, self.render_size = int(substeps), int(render_size)
@@ -376,6 +394,8 @@ class MazeEnv(gym.Env):
             goal_index = int(self.np_random.integers(len(self.layout.goals)))
         if "position" in options:
             position = self.layout.check_position(options["position"])
+        elif self.goal_start_prob > 0 and self.np_random.random() < self.goal_start_prob:
+            position = self._position_in_other_goal(goal_index)
         else:
             xmin, xmax, ymin, ymax = self.layout.start_area
             position = self.np_random.uniform((xmin, ymin), (xmax, ymax))
@@ -385,6 +405,21 @@ class MazeEnv(gym.Env):
         self._visited[:] = False
         self._mark_visited()
         return self._render_cameras(self._position), self._info(False)
+
+    def _position_in_other_goal(self, goal_index: int) -> np.ndarray:
+        """A uniform robot position inside a goal area other than ``goal_index`` (drawn
+        uniformly), clear of walls (rejection sampling)."""
+        others = [i for i in range(len(self.layout.goals)) if i != goal_index]
+        goal = self.layout.goals[others[int(self.np_random.integers(len(others)))]]
+        (cx, cy), h = goal.center, goal.half_size
+        for _ in range(1000):
+            position = self.np_random.uniform((cx - h, cy - h), (cx + h, cy + h))
+            try:
+                return self.layout.check_position(position)
+            except ValueError:
+                continue
+        raise ValueError(f"goal area {goal.name!r} has no room for the robot clear of walls: "
+                         "goal_start_prob cannot start there")
 
     def step(self, action):
         self._check_open("step")

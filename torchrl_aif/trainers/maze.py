@@ -72,6 +72,9 @@ class CollectorConfig:
     frames_per_batch: int = 30
     update_every: int = 3  # one world-model + one SAC step every 3 env steps (A.2.2)
     ou_theta: float = 0.3  # motor noise inverse time-scale (A.2.2)
+    # training episodes starting inside a goal area other than the effective one (not the
+    # paper's start distribution; evaluation never does); README "Design decisions"
+    goal_start_prob: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -192,6 +195,8 @@ def validate_config(cfg: Config) -> Config:
             "optim.max_grad_norm", o.max_grad_norm, "a finite number > 0, or none")
     require(finite(c.ou_theta) and 0 < c.ou_theta <= 1, "collector.ou_theta", c.ou_theta,
             "0 < theta <= 1")
+    require(finite(c.goal_start_prob) and 0 <= c.goal_start_prob <= 1,
+            "collector.goal_start_prob", c.goal_start_prob, "a number in [0, 1]")
     require(finite(m.kl_weight) and m.kl_weight >= 0, "model.kl_weight", m.kl_weight,
             "a finite number >= 0")
     require(finite(m.consistency_weight) and m.consistency_weight >= 0,
@@ -209,10 +214,12 @@ def load_layout(cfg: Config) -> MazeLayout:
         raise ConfigError(f"layout={cfg.layout}: {err}") from None
 
 
-def make_env(cfg: Config, seed: int, layout: MazeLayout):
+def make_env(cfg: Config, seed: int, layout: MazeLayout, train: bool = False):
     """The maze with ``InitTracker`` and ``StepCounter``; the policy's primer is appended by
-    the collector (``auto_register_policy_transforms``) or, for evaluation, by the caller."""
-    env = make_maze_env(layout=layout)
+    the collector (``auto_register_policy_transforms``) or, for evaluation, by the caller.
+    ``train=True``: the training env, with ``collector.goal_start_prob``."""
+    env = make_maze_env(layout=layout,
+                        goal_start_prob=cfg.collector.goal_start_prob if train else 0.0)
     env.set_seed(seed)
     return env
 
