@@ -129,6 +129,8 @@ class CollectorConfig:
     frames_per_batch: int = 30
     update_every: int = 3  # one world-model + one SAC step every 3 env steps (A.2.2)
     ou_theta: float = 0.3  # motor noise inverse time-scale (A.2.2)
+    # training episodes starting inside the goal disc that is not effective (evaluation never)
+    goal_start_prob: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -209,12 +211,15 @@ def parse_config(argv: list[str]) -> Config:
 
 
 # --- builders ------------------------------------------------------------------------------
-def make_env(cfg: Config, seed: int, goal_observation: bool = False, policy=None):
+def make_env(cfg: Config, seed: int, goal_observation: bool = False, policy=None,
+             train: bool = False):
     """The point mass; with ``policy``, also its primer (the collector's env gets it from the
-    collector: ``auto_register_policy_transforms``)."""
+    collector: ``auto_register_policy_transforms``); ``train=True``: the training env, with
+    ``collector.goal_start_prob``."""
     kwargs = dataclasses.asdict(cfg.env)
     g = kwargs.pop("goal_offset")
     env = make_point_mass_env(goal_observation=goal_observation, goals=((g, -g), (-g, g)),
+                              goal_start_prob=cfg.collector.goal_start_prob if train else 0.0,
                               **kwargs)
     if policy is not None:
         env.append_transform(policy.make_tensordict_primer())
@@ -286,7 +291,7 @@ def train(cfg: Config, agent: HabitualAgent, history: list[dict]) -> dict:
         cfg.replay.slice_len)
     updater = JointUpdater(agent, replay_buffer, lr=cfg.optim.lr, alpha_lr=cfg.optim.alpha_lr,
                            max_grad_norm=cfg.optim.max_grad_norm)
-    collector = Collector(functools.partial(make_env, cfg, cfg.seed + 1), policy,
+    collector = Collector(functools.partial(make_env, cfg, cfg.seed + 1, train=True), policy,
                           frames_per_batch=c.frames_per_batch, total_frames=c.total_frames,
                           auto_register_policy_transforms=True)  # appends the primer
 

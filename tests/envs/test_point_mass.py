@@ -77,6 +77,24 @@ def test_reset_draws_both_goals_and_starts_near_the_centre():
     assert max(np.abs(obs).max() for obs, _ in draws) <= 0.1
 
 
+def test_goal_start_prob_starts_inside_the_other_goal_disc():
+    env = PointMassEnv(goal_start_prob=1.0)
+    for seed in range(20):
+        _, info = env.reset(seed=seed)
+        other = 1 - info["goal_index"]
+        assert np.linalg.norm(info["position"] - env.goals[other]) <= env.goal_radius + 1e-6
+        assert info["visited"].tolist() == [other == 0, other == 1]
+    plain, zero = PointMassEnv(), PointMassEnv(goal_start_prob=0.0)
+    for seed in range(5):  # at 0 nothing extra is drawn: the same episodes as without it
+        np.testing.assert_array_equal(plain.reset(seed=seed)[1]["position"],
+                                      zero.reset(seed=seed)[1]["position"])
+    for bad in (-0.5, 2.0):
+        with pytest.raises(ValueError, match="goal_start_prob must be in"):
+            PointMassEnv(goal_start_prob=bad)
+    with pytest.raises(ValueError, match="at least two goals"):
+        PointMassEnv(goals=((0.5, 0.5),), goal_start_prob=0.5)
+
+
 def test_visited_flags_join_the_observation_when_asked():
     env = PointMassEnv(observe_visited=True)
     obs, _ = env.reset(seed=0, options={"goal": 1, "position": (0.0, 0.0)})

@@ -33,6 +33,18 @@ def test_the_default_is_the_steering_design_and_preset_original_the_papers_metho
     assert position_only.model.rl_latent == "prior" and not position_only.env.observe_visited
 
 
+def test_goal_start_prob_reaches_the_training_env_only():
+    from torchrl_aif.envs.point_mass import unwrap_point_mass
+
+    recipe = _recipe()
+    cfg = recipe.parse_config(["collector.goal_start_prob=0.3"])
+    train, evaluation = recipe.make_env(cfg, 0, train=True), recipe.make_env(cfg, 0)
+    assert unwrap_point_mass(train).goal_start_prob == 0.3
+    assert unwrap_point_mass(evaluation).goal_start_prob == 0.0
+    train.close()
+    evaluation.close()
+
+
 def test_smoke_run_trains_plans_and_reports(tmp_path):
     run_dir = tmp_path / "pm"
     out = subprocess.run([sys.executable, str(ROOT / "recipes" / "point_mass_goal_directed.py"),

@@ -32,7 +32,9 @@ Reward and episode end
     The effective goal is drawn uniformly from ``self.np_random``, then the start position
     uniformly in ``[-start_size, start_size]^2``. ``options={"goal": index, "position": (x, y)}``
     fixes either; an unknown goal, a position outside the square or an unknown option raises
-    ``ValueError``.
+    ``ValueError``. With ``goal_start_prob > 0`` (a training aid, as :class:`MazeEnv`'s), a reset
+    that does not fix the position starts, with that probability, uniformly inside one of the
+    other goal discs; at 0 (the default) no extra number is drawn.
 
 ``info`` (reset and step)
     ``position`` float32 [2]; ``goal_index`` int; ``collision`` bool (this step; False at reset);
@@ -90,6 +92,8 @@ class PointMassEnv(gym.Env):
         goal_reward (float): reward on entering the effective goal. Default: 10.0.
         collision_penalty (float): cost of a step whose move a wall cut. Default: 0.0.
         observe_visited (bool): append the visited flags to the observation. Default: False.
+        goal_start_prob (float): probability that a reset without a fixed position starts
+            inside a goal disc other than the effective one. Default: 0.
     """
 
     metadata = {"render_modes": []}
@@ -97,7 +101,7 @@ class PointMassEnv(gym.Env):
     def __init__(self, size: float = 1.0, max_step: float = 0.2, goals=DEFAULT_GOALS,
                  goal_radius: float = 0.2, start_size: float = 0.1, max_steps: int = 20,
                  goal_reward: float = 10.0, collision_penalty: float = 0.0,
-                 observe_visited: bool = False):
+                 observe_visited: bool = False, goal_start_prob: float = 0.0):
         super().__init__()
         self.size, self.max_step = float(size), float(max_step)
         self.goals = np.asarray(goals, dtype=np.float32).reshape(-1, 2)
@@ -109,6 +113,16 @@ class PointMassEnv(gym.Env):
         self.max_steps = int(max_steps)
         self.goal_reward, self.collision_penalty = float(goal_reward), float(collision_penalty)
         self.observe_visited = bool(observe_visited)
+        try:
+            goal_start_prob = float(goal_start_prob)
+        except (TypeError, ValueError) as err:
+            raise ValueError(f"goal_start_prob must be a number in [0, 1], got "
+                             f"{goal_start_prob!r}") from err
+        if not 0.0 <= goal_start_prob <= 1.0:
+            raise ValueError(f"goal_start_prob must be in [0, 1], got {goal_start_prob!r}")
+        if goal_start_prob > 0 and len(self.goals) < 2:
+            raise ValueError("goal_start_prob > 0 needs at least two goals")
+        self.goal_start_prob = goal_start_prob
         flags = len(self.goals) * self.observe_visited
         low = np.array([-self.size] * 2 + [0.0] * flags, np.float32)
         high = np.array([self.size] * 2 + [1.0] * flags, np.float32)
@@ -180,6 +194,14 @@ class PointMassEnv(gym.Env):
         self._goal_index = (int(self.np_random.integers(self.n_goals)) if goal is None
                             else self._goal(goal))
         position = options.get("position")
+        if position is None and self.goal_start_prob > 0 \
+                and self.np_random.random() < self.goal_start_prob:
+            others = [i for i in range(self.n_goals) if i != self._goal_index]
+            centre = self.goals[others[int(self.np_random.integers(len(others)))]]
+            radius = self.goal_radius * np.sqrt(self.np_random.random())  # uniform in the disc
+            angle = self.np_random.uniform(0.0, 2 * np.pi)
+            position = np.clip(centre + radius * np.array([np.cos(angle), np.sin(angle)]),
+                               -self.size, self.size)
         if position is None:
             position = self.np_random.uniform(-self.start_size, self.start_size, 2)
         position = np.asarray(position, dtype=np.float32).reshape(-1)
