@@ -15,6 +15,7 @@ Keys of the sweep itself (every other ``key=value`` goes to the recipe unchanged
     jobs            runs at a time                                               [2]
     cpus_per_run    CPUs (torch threads) per run                                 [1]
     address         local (start a private Ray) | auto | ray://host:port         [local]
+    niceness        scheduling niceness of the runs (Ray's workers default to 15) [0]
     grid.<key>      comma-separated values of a recipe key; the product is swept
     goal_directed   also run recipes/maze_goal_directed.py on every finished run [false]
     gd.<key>        a key of the goal-directed recipe (gd.episodes=20, gd.seed=30000, ...)
@@ -45,7 +46,7 @@ from torchrl_aif.utils.sweep import (
 
 HERE = Path(__file__).resolve().parent
 SWEEP_KEYS = {"recipe", "seeds", "sweep_dir", "jobs", "cpus_per_run", "address", "goal_directed",
-              "summarize_only", "gd_out"}
+              "summarize_only", "gd_out", "niceness"}
 
 
 def _bool(key, value):
@@ -65,7 +66,7 @@ def _int(key, value):
 
 def parse_args(argv: list[str]) -> dict:
     opts = {"recipe": "maze_sac_vrnn", "seeds": "0", "sweep_dir": None, "jobs": "2",
-            "cpus_per_run": "1", "address": "local", "goal_directed": "false",
+            "cpus_per_run": "1", "address": "local", "goal_directed": "false", "niceness": "0",
             "summarize_only": "false", "gd_out": "goal_directed"}
     overrides, grid, gd = [], {}, []
     for arg in argv:
@@ -96,6 +97,7 @@ def parse_args(argv: list[str]) -> dict:
             "address": opts["address"], "goal_directed": _bool("goal_directed",
                                                                opts["goal_directed"]),
             "summarize_only": _bool("summarize_only", opts["summarize_only"]),
+            "niceness": _int("niceness", opts["niceness"]),
             "overrides": overrides, "grid": grid, "gd": gd, "gd_out": opts["gd_out"]}
 
 
@@ -122,7 +124,7 @@ def main(argv: list[str]) -> int:
               f"{args['jobs']} at a time", flush=True)
         results = run_sweep(specs, jobs=args["jobs"], address=args["address"],
                             gpus_per_run=gpus, cpus_per_run=args["cpus_per_run"],
-                            on_result=report)
+                            on_result=report, niceness=args["niceness"])
         if args["goal_directed"]:
             gd_recipe = str(HERE / "maze_goal_directed.py")
             gd_specs = [RunSpec(gd_recipe, s.run_dir, (*args["gd"], "out_dir=" + str(
@@ -131,7 +133,7 @@ def main(argv: list[str]) -> int:
                 for s, r in zip(specs, results, strict=True) if r["status"] != "failed"]
             results += run_sweep(gd_specs, jobs=args["jobs"], address=args["address"],
                                  gpus_per_run=gpus, cpus_per_run=args["cpus_per_run"],
-                                 on_result=report)
+                                 on_result=report, niceness=args["niceness"])
         failed = sum(r["status"] == "failed" for r in results)
     summary = aggregate_runs(find_runs(sweep_dir))
     paths = write_summary(summary, sweep_dir)

@@ -49,7 +49,7 @@ def test_plan_is_the_product_of_grid_and_seeds_in_named_directories(tmp_path):
 
 @pytest.mark.parametrize("arg, message", [
     ("recipe=nope", "no such recipe"), ("seeds=x", "seeds="), ("jobs=two", "jobs"),
-    ("gd_out=elsewhere", "gd_out"), ("plain", "key=value"),
+    ("gd_out=elsewhere", "gd_out"), ("plain", "key=value"), ("niceness=20", "niceness=20"),
 ])
 def test_bad_sweep_arguments_exit_2_naming_them(arg, message, tmp_path):
     out = subprocess.run([sys.executable, str(SWEEP), arg, f"sweep_dir={tmp_path}"],
@@ -83,6 +83,8 @@ def test_sweep_skips_finished_runs_resumes_killed_ones_and_summarises(tmp_path):
     assert f"[     ran] train         {sweep_dir / 'default' / 'seed0'}" in first.stdout
     assert f"[ resumed] train         {killed}" in first.stdout
     assert "resumed from" in (killed / "sweep.log").read_text()
+    # the runs are ordinary processes, not at Ray's worker niceness of 15
+    assert "# niceness 0" in (sweep_dir / "default" / "seed0" / "sweep.log").read_text()
     finished = {s: (sweep_dir / "default" / f"seed{s}" / "evaluation.json").read_bytes()
                 for s in (0, 1)}
 

@@ -144,7 +144,7 @@ def _execute(spec: RunSpec, cpus: int) -> dict:
     log_path = run_dir / ("sweep.log" if spec.stage == "train" else "sweep_goal_directed.log")
     start = time.perf_counter()
     with open(log_path, "a") as log:
-        log.write(f"\n$ {' '.join(cmd)}\n")
+        log.write(f"\n$ {' '.join(cmd)}  # niceness {os.nice(0)}\n")
         log.flush()
         rc = subprocess.call(cmd, stdout=log, stderr=subprocess.STDOUT, env=env)
     tail = log_path.read_text().splitlines()[-15:]
@@ -155,13 +155,15 @@ def _execute(spec: RunSpec, cpus: int) -> dict:
 
 
 def run_sweep(specs: Sequence[RunSpec], jobs: int = 2, address: str = "local",
-              gpus_per_run: float = 0.0, cpus_per_run: int = 1, on_result=None) -> list[dict]:
+              gpus_per_run: float = 0.0, cpus_per_run: int = 1, on_result=None,
+              niceness: int = 0) -> list[dict]:
     """Run ``specs`` as Ray tasks, at most ``jobs`` at a time; returns one result per spec.
 
     ``address="local"`` starts a private Ray instance with ``jobs * cpus_per_run`` CPUs;
     ``"auto"`` or ``"ray://host:port"`` joins a running cluster. Each result has ``status``:
     ``skipped`` (finished before), ``ran``, ``resumed`` or ``failed`` (with ``rc`` and the
-    log's tail).
+    log's tail). Runs get scheduling ``niceness`` (default 0, an ordinary process): Ray starts
+    its workers at 15, which lets any other process on the machine take their CPU.
     """
     try:
         import ray
@@ -169,6 +171,8 @@ def run_sweep(specs: Sequence[RunSpec], jobs: int = 2, address: str = "local",
         raise SweepError('the sweep needs Ray: pip install -e ".[distributed]"') from err
     if jobs < 1 or cpus_per_run < 1:
         raise SweepError(f"jobs={jobs} and cpus_per_run={cpus_per_run} must be >= 1")
+    if isinstance(niceness, bool) or not isinstance(niceness, int) or not 0 <= niceness <= 19:
+        raise SweepError(f"niceness={niceness!r}: an integer in [0, 19]")
     started_here = not ray.is_initialized()
     if started_here:
         if address == "local":
@@ -176,8 +180,11 @@ def run_sweep(specs: Sequence[RunSpec], jobs: int = 2, address: str = "local",
                      include_dashboard=False, log_to_driver=False, configure_logging=False)
         else:
             ray.init(address=address, log_to_driver=False, configure_logging=False)
-    task = ray.remote(_execute).options(num_cpus=cpus_per_run, num_gpus=gpus_per_run,
-                                        max_retries=0)
+    # RAY_worker_niceness in the task's runtime env sets its worker's niceness (the variable
+    # Ray's own job manager sets to 0 for its supervisors)
+    task = ray.remote(_execute).options(
+        num_cpus=cpus_per_run, num_gpus=gpus_per_run, max_retries=0,
+        runtime_env={"env_vars": {"RAY_worker_niceness": str(niceness)}})
     results: list[dict | None] = [None] * len(specs)
     pending: dict = {}
     queue = list(enumerate(specs))
