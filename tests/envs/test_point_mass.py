@@ -91,7 +91,7 @@ def test_goal_start_prob_starts_inside_the_other_goal_disc():
     for bad in (-0.5, 2.0):
         with pytest.raises(ValueError, match="goal_start_prob must be in"):
             PointMassEnv(goal_start_prob=bad)
-    with pytest.raises(ValueError, match="at least two goals"):
+    with pytest.raises(ValueError, match="at least two goal areas"):
         PointMassEnv(goals=((0.5, 0.5),), goal_start_prob=0.5)
 
 

@@ -85,6 +85,7 @@ import weakref
 import gymnasium as gym
 import numpy as np
 
+from torchrl_aif.envs._validation import check_goal_start_prob
 from torchrl_aif.envs.layout import MazeLayout
 
 
@@ -171,17 +172,7 @@ class MazeEnv(gym.Env):
             substeps = math.ceil(MAX_ACTION * math.sqrt(2) / r)
         if int(substeps) != substeps or substeps < 1:
             raise ValueError(f"substeps must be a positive integer, got {substeps!r}")
-        try:
-            goal_start_prob = float(goal_start_prob)
-        except (TypeError, ValueError) as err:
-            raise ValueError(f"goal_start_prob must be a number in [0, 1], got "
-                             f"{goal_start_prob!r}") from err
-        if not 0.0 <= goal_start_prob <= 1.0:
-            raise ValueError(f"goal_start_prob must be in [0, 1], got {goal_start_prob!r}")
-        if goal_start_prob > 0 and len(self.layout.goals) < 2:
-            raise ValueError("goal_start_prob > 0 needs a layout with at least two goal areas "
-                             f"(this one has {len(self.layout.goals)})")
-        self.goal_start_prob = goal_start_prob
+        self.goal_start_prob = check_goal_start_prob(goal_start_prob, len(self.layout.goals))
         self.render_mode = render_mode
         self.image_size, self.render_scale = int(image_size), int(render_scale)
         self.substeps, self.render_size = int(substeps), int(render_size)

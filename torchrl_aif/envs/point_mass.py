@@ -62,6 +62,7 @@ import numpy as np
 import torch
 from torchrl.envs import GymEnv, InitTracker, RewardSum, StepCounter, TransformedEnv
 
+from torchrl_aif.envs._validation import check_goal_start_prob
 from torchrl_aif.envs.torchrl_env import GoalObservation, NavigationInfoReader, unwrap_gym_env
 
 __all__ = [
@@ -113,16 +114,7 @@ class PointMassEnv(gym.Env):
         self.max_steps = int(max_steps)
         self.goal_reward, self.collision_penalty = float(goal_reward), float(collision_penalty)
         self.observe_visited = bool(observe_visited)
-        try:
-            goal_start_prob = float(goal_start_prob)
-        except (TypeError, ValueError) as err:
-            raise ValueError(f"goal_start_prob must be a number in [0, 1], got "
-                             f"{goal_start_prob!r}") from err
-        if not 0.0 <= goal_start_prob <= 1.0:
-            raise ValueError(f"goal_start_prob must be in [0, 1], got {goal_start_prob!r}")
-        if goal_start_prob > 0 and len(self.goals) < 2:
-            raise ValueError("goal_start_prob > 0 needs at least two goals")
-        self.goal_start_prob = goal_start_prob
+        self.goal_start_prob = check_goal_start_prob(goal_start_prob, len(self.goals))
         flags = len(self.goals) * self.observe_visited
         low = np.array([-self.size] * 2 + [0.0] * flags, np.float32)
         high = np.array([self.size] * 2 + [1.0] * flags, np.float32)
