@@ -237,6 +237,69 @@ def test_bad_goal_start_prob_raises(value, message):
         MazeEnv(goal_start_prob=value)
 
 
+def test_arena_start_prob_starts_anywhere_outside_the_goals_at_that_rate():
+    always = MazeEnv(arena_start_prob=1.0)
+    positions = []
+    for seed in range(40):
+        _, info = always.reset(seed=seed)
+        assert not info["visited"].any(), (seed, info)  # outside every goal area
+        PAPER.check_position(info["position"])  # inside the arena, clear of walls
+        positions.append(info["position"])
+    positions = np.array(positions)
+    xmin, xmax, ymin, ymax = PAPER.start_area
+    outside_start = ~((positions[:, 0] >= xmin) & (positions[:, 0] <= xmax)
+                      & (positions[:, 1] >= ymin) & (positions[:, 1] <= ymax))
+    assert outside_start.mean() > 0.9  # the start area is 1% of the arena
+    assert (positions[:, 0] < 0).any() and (positions[:, 0] > 0).any()  # both halves
+    always.close()
+    # one draw splits goal starts, arena starts and the start area: 1/4, 1/4, 1/2
+    mixed = MazeEnv(goal_start_prob=0.25, arena_start_prob=0.25)
+    kinds = []
+    for seed in range(400):
+        _, info = mixed.reset(seed=seed)
+        in_start = (xmin <= info["position"][0] <= xmax) and (ymin <= info["position"][1] <= ymax)
+        kinds.append("goal" if info["visited"].any() else "start" if in_start else "arena")
+    mixed.close()
+    rates = {k: kinds.count(k) / len(kinds) for k in ("goal", "arena", "start")}
+    assert 0.18 < rates["goal"] < 0.32 and 0.18 < rates["arena"] < 0.32, rates  # s.d. 0.022
+    assert 0.42 < rates["start"] < 0.58, rates
+
+
+def test_start_draws_follow_the_documented_order():
+    """goal index, then one uniform u (goal start below goal_start_prob, arena start below the
+    sum), then the start-area position: the draws the goal-start runs were trained with."""
+    from gymnasium.utils import seeding
+
+    env = MazeEnv(goal_start_prob=0.25, arena_start_prob=0.25)
+    xmin, xmax, ymin, ymax = PAPER.start_area
+    checked = 0
+    for seed in range(20):
+        rng, _ = seeding.np_random(seed)
+        goal, u = int(rng.integers(2)), rng.random()
+        _, info = env.reset(seed=seed)
+        assert info["goal_index"] == goal
+        if u >= 0.5:  # the start area, drawn after u
+            expected = rng.uniform((xmin, ymin), (xmax, ymax))
+            np.testing.assert_allclose(info["position"], expected, rtol=0, atol=1e-6)
+            checked += 1
+        else:
+            assert (u < 0.25) == bool(info["visited"].any()), (seed, u, info)
+    env.close()
+    assert checked >= 5
+
+
+@pytest.mark.parametrize("kwargs, message", [
+    ({"arena_start_prob": -0.5}, "arena_start_prob must be in [0, 1], got -0.5"),
+    ({"arena_start_prob": float("nan")}, "arena_start_prob must be in [0, 1], got nan"),
+    ({"arena_start_prob": "x"}, "arena_start_prob must be a number in [0, 1], got 'x'"),
+    ({"arena_start_prob": 0.6, "goal_start_prob": 0.5},
+     "goal_start_prob + arena_start_prob must not exceed 1, got 0.5 + 0.6"),
+])
+def test_bad_arena_start_prob_raises(kwargs, message):
+    with pytest.raises(ValueError, match=re.escape(message)):
+        MazeEnv(**kwargs)
+
+
 def test_goal_start_prob_needs_two_goals():
     one_goal = dataclasses.replace(PAPER, goals=PAPER.goals[:1])
     with pytest.raises(ValueError, match="at least two goal areas"):

@@ -50,19 +50,30 @@ def test_target_entropy_sets_the_temperature_target_and_defaults_to_minus_action
         env.close()
 
 
-def test_goal_start_prob_reaches_the_training_env_only():
+def test_start_probs_reach_the_training_env_only():
     from torchrl_aif.envs import unwrap_maze
-    from torchrl_aif.trainers.maze import load_layout, make_env, parse_config, validate_config
+    from torchrl_aif.trainers.maze import (
+        ConfigError,
+        load_layout,
+        make_env,
+        parse_config,
+        validate_config,
+    )
 
-    cfg = validate_config(parse_config(["preset=smoke", "collector.goal_start_prob=0.25"]))
+    cfg = validate_config(parse_config(["preset=smoke", "collector.goal_start_prob=0.25",
+                                        "collector.arena_start_prob=0.5"]))
     layout = load_layout(cfg)
     train, evaluation = make_env(cfg, 0, layout, train=True), make_env(cfg, 0, layout)
-    assert unwrap_maze(train).goal_start_prob == 0.25
-    assert unwrap_maze(evaluation).goal_start_prob == 0.0
+    assert (unwrap_maze(train).goal_start_prob, unwrap_maze(train).arena_start_prob) == (0.25, 0.5)
+    assert (unwrap_maze(evaluation).goal_start_prob,
+            unwrap_maze(evaluation).arena_start_prob) == (0.0, 0.0)
     train.close()
     evaluation.close()
     out = _run("preset=smoke", "collector.goal_start_prob=1.5", timeout=120)
     assert out.returncode == 2 and "collector.goal_start_prob" in out.stderr
+    with pytest.raises(ConfigError, match=r"collector\.arena_start_prob.*1 - collector"):
+        validate_config(parse_config(["preset=smoke", "collector.goal_start_prob=0.5",
+                                      "collector.arena_start_prob=0.6"]))
 
 
 def test_smoke_preset_runs_end_to_end_and_writes_its_outputs(tmp_path):

@@ -3,15 +3,21 @@
 from __future__ import annotations
 
 
-def check_goal_start_prob(value, n_goals: int) -> float:
-    """``goal_start_prob`` as a float in ``[0, 1]``; above 0 only with two goals or more.
-    Raises ``ValueError`` naming the argument."""
+def check_probability(name: str, value) -> float:
+    """``value`` as a float in ``[0, 1]``; raises ``ValueError`` naming ``name``."""
     try:
         prob = float(value)
     except (TypeError, ValueError) as err:
-        raise ValueError(f"goal_start_prob must be a number in [0, 1], got {value!r}") from err
+        raise ValueError(f"{name} must be a number in [0, 1], got {value!r}") from err
     if not 0.0 <= prob <= 1.0:  # NaN fails too
-        raise ValueError(f"goal_start_prob must be in [0, 1], got {value!r}")
+        raise ValueError(f"{name} must be in [0, 1], got {value!r}")
+    return prob
+
+
+def check_goal_start_prob(value, n_goals: int) -> float:
+    """``goal_start_prob`` as a float in ``[0, 1]``; above 0 only with two goals or more.
+    Raises ``ValueError`` naming the argument."""
+    prob = check_probability("goal_start_prob", value)
     if prob > 0 and n_goals < 2:
         raise ValueError(f"goal_start_prob > 0 needs at least two goal areas (there are "
                          f"{n_goals})")

@@ -52,8 +52,12 @@ Reward and episode end
     option raises ``ValueError``. With ``goal_start_prob > 0`` (a training aid, not the paper's
     start distribution), a reset that does not fix the position starts, with that probability,
     uniformly inside one of the *other* goal areas (the robot clear of walls): episodes that
-    practise the onward leg after a goal that did not pay. At 0 (the default) no extra number is
-    drawn, so seeded episodes are the same as without the option.
+    practise the onward leg after a goal that did not pay. With ``arena_start_prob > 0`` (also a
+    training aid), a reset starts, with that probability, uniformly anywhere in the arena clear
+    of walls and outside every goal area (exploring starts). One uniform number decides between
+    them (goal start below ``goal_start_prob``, arena start below the sum of the two); when both
+    are 0 (the default) no extra number is drawn, so seeded episodes are the same as without the
+    options.
 
 ``info`` (reset and step)
     ``position`` float32 [2]; ``goal_index`` int (into ``layout.goals``); ``goal`` its name;
@@ -85,7 +89,7 @@ import weakref
 import gymnasium as gym
 import numpy as np
 
-from torchrl_aif.envs._validation import check_goal_start_prob
+from torchrl_aif.envs._validation import check_goal_start_prob, check_probability
 from torchrl_aif.envs.layout import MazeLayout
 
 
@@ -134,6 +138,9 @@ class MazeEnv(gym.Env):
             12-channel RGB stack. Default: True.
         goal_start_prob (float): probability that a reset without a fixed position starts
             inside a goal area other than the effective one (see ``reset``). Default: 0.
+        arena_start_prob (float): probability that such a reset starts anywhere in the arena
+            outside the goal areas (see ``reset``); ``goal_start_prob + arena_start_prob`` must
+            not exceed 1. Default: 0.
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 4}
@@ -154,6 +161,7 @@ class MazeEnv(gym.Env):
         render_size: int = 256,
         depth: bool = True,
         goal_start_prob: float = 0.0,
+        arena_start_prob: float = 0.0,
     ):
         self.layout = MazeLayout.paper() if layout is None else layout
         if not isinstance(self.layout, MazeLayout):
@@ -173,6 +181,10 @@ class MazeEnv(gym.Env):
         if int(substeps) != substeps or substeps < 1:
             raise ValueError(f"substeps must be a positive integer, got {substeps!r}")
         self.goal_start_prob = check_goal_start_prob(goal_start_prob, len(self.layout.goals))
+        self.arena_start_prob = check_probability("arena_start_prob", arena_start_prob)
+        if self.goal_start_prob + self.arena_start_prob > 1:
+            raise ValueError(f"goal_start_prob + arena_start_prob must not exceed 1, got "
+                             f"{goal_start_prob!r} + {arena_start_prob!r}")
         self.render_mode = render_mode
         self.image_size, self.render_scale = int(image_size), int(render_scale)
         self.substeps, self.render_size = int(substeps), int(render_size)
@@ -383,10 +395,15 @@ class MazeEnv(gym.Env):
             goal_index = self.layout.goal_index(options["goal"])
         else:
             goal_index = int(self.np_random.integers(len(self.layout.goals)))
+        u = None  # one draw decides goal start / arena start / start area, only if asked for
+        if "position" not in options and self.goal_start_prob + self.arena_start_prob > 0:
+            u = self.np_random.random()
         if "position" in options:
             position = self.layout.check_position(options["position"])
-        elif self.goal_start_prob > 0 and self.np_random.random() < self.goal_start_prob:
+        elif u is not None and u < self.goal_start_prob:
             position = self._position_in_other_goal(goal_index)
+        elif u is not None and u < self.goal_start_prob + self.arena_start_prob:
+            position = self._position_in_arena()
         else:
             xmin, xmax, ymin, ymax = self.layout.start_area
             position = self.np_random.uniform((xmin, ymin), (xmax, ymax))
@@ -411,6 +428,22 @@ class MazeEnv(gym.Env):
                 continue
         raise ValueError(f"goal area {goal.name!r} has no room for the robot clear of walls: "
                          "goal_start_prob cannot start there")
+
+    def _position_in_arena(self) -> np.ndarray:
+        """A uniform robot position in the arena, clear of walls and outside every goal area
+        (rejection sampling)."""
+        r = self.layout.robot_radius
+        xmin, xmax, ymin, ymax = self.layout.arena
+        for _ in range(10000):
+            position = self.np_random.uniform((xmin + r, ymin + r), (xmax - r, ymax - r))
+            if any(goal.contains(position) for goal in self.layout.goals):
+                continue
+            try:
+                return self.layout.check_position(position)
+            except ValueError:
+                continue
+        raise ValueError("the arena has no room for the robot outside the goal areas and clear "
+                         "of walls: arena_start_prob cannot start there")
 
     def step(self, action):
         self._check_open("step")

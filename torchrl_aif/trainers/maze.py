@@ -75,6 +75,9 @@ class CollectorConfig:
     # training episodes starting inside a goal area other than the effective one (not the
     # paper's start distribution; evaluation never does); README "Design decisions"
     goal_start_prob: float = 0.0
+    # training episodes starting anywhere in the arena outside the goal areas (exploring
+    # starts; not the paper's start distribution either)
+    arena_start_prob: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -197,6 +200,9 @@ def validate_config(cfg: Config) -> Config:
             "0 < theta <= 1")
     require(finite(c.goal_start_prob) and 0 <= c.goal_start_prob <= 1,
             "collector.goal_start_prob", c.goal_start_prob, "a number in [0, 1]")
+    require(finite(c.arena_start_prob) and 0 <= c.arena_start_prob <= 1
+            - c.goal_start_prob, "collector.arena_start_prob", c.arena_start_prob,
+            "a number in [0, 1 - collector.goal_start_prob]")
     require(finite(m.kl_weight) and m.kl_weight >= 0, "model.kl_weight", m.kl_weight,
             "a finite number >= 0")
     require(finite(m.consistency_weight) and m.consistency_weight >= 0,
@@ -217,9 +223,11 @@ def load_layout(cfg: Config) -> MazeLayout:
 def make_env(cfg: Config, seed: int, layout: MazeLayout, train: bool = False):
     """The maze with ``InitTracker`` and ``StepCounter``; the policy's primer is appended by
     the collector (``auto_register_policy_transforms``) or, for evaluation, by the caller.
-    ``train=True``: the training env, with ``collector.goal_start_prob``."""
-    env = make_maze_env(layout=layout,
-                        goal_start_prob=cfg.collector.goal_start_prob if train else 0.0)
+    ``train=True``: the training env, with ``collector.goal_start_prob`` and
+    ``collector.arena_start_prob``."""
+    c = cfg.collector
+    env = make_maze_env(layout=layout, goal_start_prob=c.goal_start_prob if train else 0.0,
+                        arena_start_prob=c.arena_start_prob if train else 0.0)
     env.set_seed(seed)
     return env
 
