@@ -5,12 +5,13 @@ A habit that visits both goals goes to one first and, when that one does not pay
 other. This probe puts the robot at ``--starts`` positions inside each goal area (the area's
 centre plus a uniform offset of at most ``--jitter`` per axis, drawn with ``--seed``), makes the
 *other* goal effective and plays the habit deterministically for ``--steps`` steps from a fresh
-recurrent state. It prints, per leg (``from->to``), the success rate and the mean steps of the
-successes. A fresh start is not the state the habit is in when it arrives on its own: an agent
-can pass the probe and still stop at its first goal in whole episodes. ``--episodes N`` also
-plays N whole habit episodes per effective goal and, of those that enter the other goal first,
-counts how many go on to the effective one, as played and with the carried recurrent state
-zeroed at the step of arrival (README, Results).
+recurrent state. It prints, per leg (``from->to``), the success rate, the mean steps of the
+successes and where the failed starts ended (the median position after ``--steps`` steps: a
+habit that has half a leg stalls part of the way). A fresh start is not the state the habit
+is in when it arrives on its own: an agent can pass the probe and still stop at its first goal
+in whole episodes. ``--episodes N`` also plays N whole habit episodes per effective goal and,
+of those that enter the other goal first, counts how many go on to the effective one, as
+played and with the carried recurrent state zeroed at the step of arrival (README, Results).
 
     python scripts/second_leg.py agents/hybrid-seed0-100k.pt agents/hybrid-seed2-100k.pt
     python scripts/second_leg.py agents/hybrid-seed2-100k.pt --episodes 10
@@ -49,7 +50,7 @@ def second_legs(agent, env, starts: int = 10, steps: int = 30, jitter: float = 1
             for goal in layout.goals:
                 if goal is start_goal:
                     continue
-                lengths = []
+                lengths, ends = [], []
                 for _ in range(starts):
                     x, y = np.asarray(start_goal.center) + rng.uniform(-jitter, jitter, 2)
                     td = env.reset(options={"goal": goal.name, "position": (float(x), float(y))})
@@ -57,10 +58,14 @@ def second_legs(agent, env, starts: int = 10, steps: int = 30, jitter: float = 1
                                           break_when_any_done=True)
                     if bool(rollout["next", "terminated"].any()):
                         lengths.append(rollout.shape[-1])
+                    else:
+                        ends.append(rollout["next", "position"][-1].tolist())
                 out[f"{start_goal.name}->{goal.name}"] = {
                     "success_rate": len(lengths) / starts,
                     "steps_to_success": float(np.mean(lengths)) if lengths else None,
-                    "starts": starts}
+                    "starts": starts,
+                    # where the failed starts were after ``steps`` steps (median x, y)
+                    "failed_end": np.median(ends, axis=0).round(2).tolist() if ends else None}
     return out
 
 
@@ -133,6 +138,8 @@ def main(argv=None):
         cells = ", ".join(
             f"{leg} {r['success_rate']:.2f}" + (f" ({r['steps_to_success']:.1f} steps)"
                                                if r["steps_to_success"] is not None else "")
+            + (" (failed ones end near ({:.1f}, {:.1f}))".format(*r["failed_end"])
+               if r["failed_end"] is not None else "")
             for leg, r in legs.items())
         print(f"{spec} ({frames} frames): {cells}", flush=True)
         for goal, r in results[spec].get("after_arrival", {}).items():

@@ -29,8 +29,13 @@ def test_the_habit_that_goes_north_west_first_has_only_the_leg_on_to_south_east(
     assert set(legs) == {"south_east->north_west", "north_west->south_east"}
     assert legs["north_west->south_east"]["success_rate"] == 1.0
     assert 5 <= legs["north_west->south_east"]["steps_to_success"] <= 20
-    assert legs["south_east->north_west"] == {"success_rate": 0.0, "steps_to_success": None,
-                                              "starts": 3}
+    assert legs["north_west->south_east"]["failed_end"] is None
+    failed = legs["south_east->north_west"]
+    assert (failed["success_rate"], failed["steps_to_success"], failed["starts"]) == (0.0, None, 3)
+    # where the failed starts ended: still in the south-east quarter (measured (5.2, -6.8)),
+    # nowhere near the north-west area
+    x, y = failed["failed_end"]
+    assert x > 0 and y < 0, failed
 
 
 @pytest.mark.parametrize("kwargs, message", [
