@@ -131,6 +131,8 @@ class CollectorConfig:
     ou_theta: float = 0.3  # motor noise inverse time-scale (A.2.2)
     # training episodes starting inside the goal disc that is not effective (evaluation never)
     goal_start_prob: float = 0.0
+    # training episodes starting anywhere outside the goal discs (exploring starts)
+    arena_start_prob: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -215,12 +217,13 @@ def make_env(cfg: Config, seed: int, goal_observation: bool = False, policy=None
              train: bool = False):
     """The point mass; with ``policy``, also its primer (the collector's env gets it from the
     collector: ``auto_register_policy_transforms``); ``train=True``: the training env, with
-    ``collector.goal_start_prob``."""
+    ``collector.goal_start_prob`` and ``collector.arena_start_prob``."""
     kwargs = dataclasses.asdict(cfg.env)
     g = kwargs.pop("goal_offset")
+    c = cfg.collector
     env = make_point_mass_env(goal_observation=goal_observation, goals=((g, -g), (-g, g)),
-                              goal_start_prob=cfg.collector.goal_start_prob if train else 0.0,
-                              **kwargs)
+                              goal_start_prob=c.goal_start_prob if train else 0.0,
+                              arena_start_prob=c.arena_start_prob if train else 0.0, **kwargs)
     if policy is not None:
         env.append_transform(policy.make_tensordict_primer())
     env.set_seed(seed)

@@ -95,6 +95,25 @@ def test_goal_start_prob_starts_inside_the_other_goal_disc():
         PointMassEnv(goals=((0.5, 0.5),), goal_start_prob=0.5)
 
 
+def test_arena_start_prob_starts_anywhere_outside_the_goal_discs():
+    env = PointMassEnv(arena_start_prob=1.0)
+    positions = np.array([env.reset(seed=seed)[1]["position"] for seed in range(40)])
+    distances = np.linalg.norm(positions[:, None] - env.goals[None], axis=-1)
+    assert (distances > env.goal_radius).all()  # outside both discs, so nothing visited
+    assert (np.abs(positions) <= env.size).all()
+    assert (np.abs(positions) > env.start_size).any(axis=1).mean() > 0.9  # not the start square
+    mixed = PointMassEnv(goal_start_prob=0.25, arena_start_prob=0.25)
+    infos = [mixed.reset(seed=seed)[1] for seed in range(400)]
+    in_goal = np.mean([i["visited"].any() for i in infos])
+    in_square = np.mean([(np.abs(i["position"]) <= mixed.start_size).all() for i in infos])
+    assert 0.18 < in_goal < 0.32 and 0.42 < in_square < 0.58, (in_goal, in_square)
+    with pytest.raises(ValueError, match=r"goal_start_prob \+ arena_start_prob must not exceed "
+                                         r"1, got 0.5 \+ 0.75"):
+        PointMassEnv(goal_start_prob=0.5, arena_start_prob=0.75)
+    with pytest.raises(ValueError, match=r"arena_start_prob must be in \[0, 1\], got -1"):
+        PointMassEnv(arena_start_prob=-1)
+
+
 def test_visited_flags_join_the_observation_when_asked():
     env = PointMassEnv(observe_visited=True)
     obs, _ = env.reset(seed=0, options={"goal": 1, "position": (0.0, 0.0)})

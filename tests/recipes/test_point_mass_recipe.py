@@ -33,14 +33,16 @@ def test_the_default_is_the_steering_design_and_preset_original_the_papers_metho
     assert position_only.model.rl_latent == "prior" and not position_only.env.observe_visited
 
 
-def test_goal_start_prob_reaches_the_training_env_only():
+def test_start_probs_reach_the_training_env_only():
     from torchrl_aif.envs.point_mass import unwrap_point_mass
 
     recipe = _recipe()
-    cfg = recipe.parse_config(["collector.goal_start_prob=0.3"])
+    cfg = recipe.parse_config(["collector.goal_start_prob=0.3", "collector.arena_start_prob=0.5"])
     train, evaluation = recipe.make_env(cfg, 0, train=True), recipe.make_env(cfg, 0)
-    assert unwrap_point_mass(train).goal_start_prob == 0.3
-    assert unwrap_point_mass(evaluation).goal_start_prob == 0.0
+    assert (unwrap_point_mass(train).goal_start_prob,
+            unwrap_point_mass(train).arena_start_prob) == (0.3, 0.5)
+    assert (unwrap_point_mass(evaluation).goal_start_prob,
+            unwrap_point_mass(evaluation).arena_start_prob) == (0.0, 0.0)
     train.close()
     evaluation.close()
 

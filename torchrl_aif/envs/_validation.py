@@ -22,3 +22,13 @@ def check_goal_start_prob(value, n_goals: int) -> float:
         raise ValueError(f"goal_start_prob > 0 needs at least two goal areas (there are "
                          f"{n_goals})")
     return prob
+
+
+def check_start_probs(goal_start_prob: float, arena_start_prob) -> float:
+    """``arena_start_prob`` as a float in ``[0, 1 - goal_start_prob]`` (the two share one
+    uniform draw). Raises ``ValueError`` naming the argument."""
+    prob = check_probability("arena_start_prob", arena_start_prob)
+    if goal_start_prob + prob > 1:
+        raise ValueError(f"goal_start_prob + arena_start_prob must not exceed 1, got "
+                         f"{goal_start_prob!r} + {arena_start_prob!r}")
+    return prob

@@ -89,7 +89,7 @@ import weakref
 import gymnasium as gym
 import numpy as np
 
-from torchrl_aif.envs._validation import check_goal_start_prob, check_probability
+from torchrl_aif.envs._validation import check_goal_start_prob, check_start_probs
 from torchrl_aif.envs.layout import MazeLayout
 
 
@@ -181,10 +181,7 @@ class MazeEnv(gym.Env):
         if int(substeps) != substeps or substeps < 1:
             raise ValueError(f"substeps must be a positive integer, got {substeps!r}")
         self.goal_start_prob = check_goal_start_prob(goal_start_prob, len(self.layout.goals))
-        self.arena_start_prob = check_probability("arena_start_prob", arena_start_prob)
-        if self.goal_start_prob + self.arena_start_prob > 1:
-            raise ValueError(f"goal_start_prob + arena_start_prob must not exceed 1, got "
-                             f"{goal_start_prob!r} + {arena_start_prob!r}")
+        self.arena_start_prob = check_start_probs(self.goal_start_prob, arena_start_prob)
         self.render_mode = render_mode
         self.image_size, self.render_scale = int(image_size), int(render_scale)
         self.substeps, self.render_size = int(substeps), int(render_size)

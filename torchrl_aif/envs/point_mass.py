@@ -34,7 +34,10 @@ Reward and episode end
     fixes either; an unknown goal, a position outside the square or an unknown option raises
     ``ValueError``. With ``goal_start_prob > 0`` (a training aid, as :class:`MazeEnv`'s), a reset
     that does not fix the position starts, with that probability, uniformly inside one of the
-    other goal discs; at 0 (the default) no extra number is drawn.
+    other goal discs; with ``arena_start_prob > 0`` it starts, with that probability, uniformly
+    anywhere in the square outside every goal disc (exploring starts). One uniform number decides
+    (goal start below ``goal_start_prob``, arena start below the sum of the two); when both are 0
+    (the default) no extra number is drawn.
 
 ``info`` (reset and step)
     ``position`` float32 [2]; ``goal_index`` int; ``collision`` bool (this step; False at reset);
@@ -62,7 +65,7 @@ import numpy as np
 import torch
 from torchrl.envs import GymEnv, InitTracker, RewardSum, StepCounter, TransformedEnv
 
-from torchrl_aif.envs._validation import check_goal_start_prob
+from torchrl_aif.envs._validation import check_goal_start_prob, check_start_probs
 from torchrl_aif.envs.torchrl_env import GoalObservation, NavigationInfoReader, unwrap_gym_env
 
 __all__ = [
@@ -95,6 +98,8 @@ class PointMassEnv(gym.Env):
         observe_visited (bool): append the visited flags to the observation. Default: False.
         goal_start_prob (float): probability that a reset without a fixed position starts
             inside a goal disc other than the effective one. Default: 0.
+        arena_start_prob (float): probability that such a reset starts anywhere outside the
+            goal discs; ``goal_start_prob + arena_start_prob`` must not exceed 1. Default: 0.
     """
 
     metadata = {"render_modes": []}
@@ -102,7 +107,8 @@ class PointMassEnv(gym.Env):
     def __init__(self, size: float = 1.0, max_step: float = 0.2, goals=DEFAULT_GOALS,
                  goal_radius: float = 0.2, start_size: float = 0.1, max_steps: int = 20,
                  goal_reward: float = 10.0, collision_penalty: float = 0.0,
-                 observe_visited: bool = False, goal_start_prob: float = 0.0):
+                 observe_visited: bool = False, goal_start_prob: float = 0.0,
+                 arena_start_prob: float = 0.0):
         super().__init__()
         self.size, self.max_step = float(size), float(max_step)
         self.goals = np.asarray(goals, dtype=np.float32).reshape(-1, 2)
@@ -115,6 +121,7 @@ class PointMassEnv(gym.Env):
         self.goal_reward, self.collision_penalty = float(goal_reward), float(collision_penalty)
         self.observe_visited = bool(observe_visited)
         self.goal_start_prob = check_goal_start_prob(goal_start_prob, len(self.goals))
+        self.arena_start_prob = check_start_probs(self.goal_start_prob, arena_start_prob)
         flags = len(self.goals) * self.observe_visited
         low = np.array([-self.size] * 2 + [0.0] * flags, np.float32)
         high = np.array([self.size] * 2 + [1.0] * flags, np.float32)
@@ -186,14 +193,18 @@ class PointMassEnv(gym.Env):
         self._goal_index = (int(self.np_random.integers(self.n_goals)) if goal is None
                             else self._goal(goal))
         position = options.get("position")
-        if position is None and self.goal_start_prob > 0 \
-                and self.np_random.random() < self.goal_start_prob:
+        u = None  # one draw decides goal start / arena start / start square, only if asked for
+        if position is None and self.goal_start_prob + self.arena_start_prob > 0:
+            u = self.np_random.random()
+        if u is not None and u < self.goal_start_prob:
             others = [i for i in range(self.n_goals) if i != self._goal_index]
             centre = self.goals[others[int(self.np_random.integers(len(others)))]]
             radius = self.goal_radius * np.sqrt(self.np_random.random())  # uniform in the disc
             angle = self.np_random.uniform(0.0, 2 * np.pi)
             position = np.clip(centre + radius * np.array([np.cos(angle), np.sin(angle)]),
                                -self.size, self.size)
+        elif u is not None and u < self.goal_start_prob + self.arena_start_prob:
+            position = self._position_outside_goals()
         if position is None:
             position = self.np_random.uniform(-self.start_size, self.start_size, 2)
         position = np.asarray(position, dtype=np.float32).reshape(-1)
@@ -204,6 +215,15 @@ class PointMassEnv(gym.Env):
         self._visited = self._in_goal()
         self._steps = 0
         return self._observation(self._position, self._visited), self._info(False)
+
+    def _position_outside_goals(self) -> np.ndarray:
+        """A uniform position in the square outside every goal disc (rejection sampling)."""
+        for _ in range(10000):
+            position = self.np_random.uniform(-self.size, self.size, 2)
+            if (np.linalg.norm(self.goals - position, axis=1) > self.goal_radius).all():
+                return position
+        raise ValueError("the square has no room outside the goal discs: arena_start_prob "
+                         "cannot start there")
 
     def step(self, action):
         action = np.asarray(action, dtype=np.float32)
