@@ -1,4 +1,4 @@
-"""Argument checks shared by the package's envs."""
+"""Argument checks, and the start-kind draw, shared by the package's envs."""
 
 from __future__ import annotations
 
@@ -32,3 +32,16 @@ def check_start_probs(goal_start_prob: float, arena_start_prob) -> float:
         raise ValueError(f"goal_start_prob + arena_start_prob must not exceed 1, got "
                          f"{goal_start_prob!r} + {arena_start_prob!r}")
     return prob
+
+
+def draw_start_kind(rng, goal_start_prob: float, arena_start_prob: float) -> str:
+    """Which start a reset without a fixed position takes: ``"goal"`` (inside a goal that is
+    not effective), ``"arena"`` (anywhere outside the goals) or ``"start"`` (the start area).
+    One uniform draw from ``rng`` decides (goal start below ``goal_start_prob``, arena start
+    below the sum of the two); when both are 0 nothing is drawn."""
+    if goal_start_prob + arena_start_prob <= 0:
+        return "start"
+    u = rng.random()
+    if u < goal_start_prob:
+        return "goal"
+    return "arena" if u < goal_start_prob + arena_start_prob else "start"

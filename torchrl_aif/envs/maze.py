@@ -89,7 +89,11 @@ import weakref
 import gymnasium as gym
 import numpy as np
 
-from torchrl_aif.envs._validation import check_goal_start_prob, check_start_probs
+from torchrl_aif.envs._validation import (
+    check_goal_start_prob,
+    check_start_probs,
+    draw_start_kind,
+)
 from torchrl_aif.envs.layout import MazeLayout
 
 
@@ -392,18 +396,17 @@ class MazeEnv(gym.Env):
             goal_index = self.layout.goal_index(options["goal"])
         else:
             goal_index = int(self.np_random.integers(len(self.layout.goals)))
-        u = None  # one draw decides goal start / arena start / start area, only if asked for
-        if "position" not in options and self.goal_start_prob + self.arena_start_prob > 0:
-            u = self.np_random.random()
         if "position" in options:
             position = self.layout.check_position(options["position"])
-        elif u is not None and u < self.goal_start_prob:
-            position = self._position_in_other_goal(goal_index)
-        elif u is not None and u < self.goal_start_prob + self.arena_start_prob:
-            position = self._position_in_arena()
         else:
-            xmin, xmax, ymin, ymax = self.layout.start_area
-            position = self.np_random.uniform((xmin, ymin), (xmax, ymax))
+            kind = draw_start_kind(self.np_random, self.goal_start_prob, self.arena_start_prob)
+            if kind == "goal":
+                position = self._position_in_other_goal(goal_index)
+            elif kind == "arena":
+                position = self._position_in_arena()
+            else:
+                xmin, xmax, ymin, ymax = self.layout.start_area
+                position = self.np_random.uniform((xmin, ymin), (xmax, ymax))
         self._goal_index, self._steps = goal_index, 0
         self._place_robot(position)
         self._position = np.asarray(position, np.float64)
@@ -413,34 +416,38 @@ class MazeEnv(gym.Env):
 
     def _position_in_other_goal(self, goal_index: int) -> np.ndarray:
         """A uniform robot position inside a goal area other than ``goal_index`` (drawn
-        uniformly), clear of walls (rejection sampling)."""
+        uniformly), clear of walls."""
         others = [i for i in range(len(self.layout.goals)) if i != goal_index]
         goal = self.layout.goals[others[int(self.np_random.integers(len(others)))]]
         (cx, cy), h = goal.center, goal.half_size
-        for _ in range(1000):
-            position = self.np_random.uniform((cx - h, cy - h), (cx + h, cy + h))
-            try:
-                return self.layout.check_position(position)
-            except ValueError:
-                continue
-        raise ValueError(f"goal area {goal.name!r} has no room for the robot clear of walls: "
-                         "goal_start_prob cannot start there")
+        return self._clear_position(
+            (cx - h, cy - h), (cx + h, cy + h), tries=1000, outside_goals=False,
+            error=f"goal area {goal.name!r} has no room for the robot clear of walls: "
+                  "goal_start_prob cannot start there")
 
     def _position_in_arena(self) -> np.ndarray:
-        """A uniform robot position in the arena, clear of walls and outside every goal area
-        (rejection sampling)."""
+        """A uniform robot position in the arena, clear of walls and outside every goal area."""
         r = self.layout.robot_radius
         xmin, xmax, ymin, ymax = self.layout.arena
-        for _ in range(10000):
-            position = self.np_random.uniform((xmin + r, ymin + r), (xmax - r, ymax - r))
-            if any(goal.contains(position) for goal in self.layout.goals):
+        return self._clear_position(
+            (xmin + r, ymin + r), (xmax - r, ymax - r), tries=10000, outside_goals=True,
+            error="the arena has no room for the robot outside the goal areas and clear of "
+                  "walls: arena_start_prob cannot start there")
+
+    def _clear_position(self, low, high, tries: int, outside_goals: bool,
+                        error: str) -> np.ndarray:
+        """Rejection sampling: a uniform position in the box ``[low, high]`` that
+        ``layout.check_position`` accepts (and, with ``outside_goals``, in no goal area);
+        ``ValueError(error)`` after ``tries`` draws."""
+        for _ in range(tries):
+            position = self.np_random.uniform(low, high)
+            if outside_goals and any(goal.contains(position) for goal in self.layout.goals):
                 continue
             try:
                 return self.layout.check_position(position)
             except ValueError:
                 continue
-        raise ValueError("the arena has no room for the robot outside the goal areas and clear "
-                         "of walls: arena_start_prob cannot start there")
+        raise ValueError(error)
 
     def step(self, action):
         self._check_open("step")

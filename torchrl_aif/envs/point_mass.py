@@ -65,7 +65,11 @@ import numpy as np
 import torch
 from torchrl.envs import GymEnv, InitTracker, RewardSum, StepCounter, TransformedEnv
 
-from torchrl_aif.envs._validation import check_goal_start_prob, check_start_probs
+from torchrl_aif.envs._validation import (
+    check_goal_start_prob,
+    check_start_probs,
+    draw_start_kind,
+)
 from torchrl_aif.envs.torchrl_env import GoalObservation, NavigationInfoReader, unwrap_gym_env
 
 __all__ = [
@@ -193,19 +197,18 @@ class PointMassEnv(gym.Env):
         self._goal_index = (int(self.np_random.integers(self.n_goals)) if goal is None
                             else self._goal(goal))
         position = options.get("position")
-        u = None  # one draw decides goal start / arena start / start square, only if asked for
-        if position is None and self.goal_start_prob + self.arena_start_prob > 0:
-            u = self.np_random.random()
-        if u is not None and u < self.goal_start_prob:
+        kind = None if position is not None else draw_start_kind(
+            self.np_random, self.goal_start_prob, self.arena_start_prob)
+        if kind == "goal":
             others = [i for i in range(self.n_goals) if i != self._goal_index]
             centre = self.goals[others[int(self.np_random.integers(len(others)))]]
             radius = self.goal_radius * np.sqrt(self.np_random.random())  # uniform in the disc
             angle = self.np_random.uniform(0.0, 2 * np.pi)
             position = np.clip(centre + radius * np.array([np.cos(angle), np.sin(angle)]),
                                -self.size, self.size)
-        elif u is not None and u < self.goal_start_prob + self.arena_start_prob:
+        elif kind == "arena":
             position = self._position_outside_goals()
-        if position is None:
+        elif kind == "start":
             position = self.np_random.uniform(-self.start_size, self.start_size, 2)
         position = np.asarray(position, dtype=np.float32).reshape(-1)
         if position.shape != (2,) or not np.isfinite(position).all() \
