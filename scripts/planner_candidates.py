@@ -9,6 +9,7 @@ follow them.
 
     python scripts/planner_candidates.py runs/paper-seed0 --iterations 100 --lr 0.05
     python scripts/planner_candidates.py runs/paper-seed0 --iterations 1000 --lr 0.005
+    python scripts/planner_candidates.py agents/gstart-seed2-57k.pt --goal 1
 """
 
 from __future__ import annotations
@@ -19,30 +20,36 @@ from pathlib import Path
 import torch
 
 from torchrl_aif.planners.config import PlannerConfig, make_planner
-from torchrl_aif.trainers.maze import load_run
+from torchrl_aif.trainers.maze import load_agent_file, load_run
 
 
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    parser.add_argument("run", help="a habitual training run directory")
+    parser.add_argument("run", help="a habitual training run directory or a released agent (.pt)")
     parser.add_argument("--iterations", type=int, default=100)
     parser.add_argument("--lr", type=float, default=0.05)
     parser.add_argument("--prior-init-fraction", type=float, default=0.0)
     parser.add_argument("--goal-weight", type=float, default=1.0,
                         help="beta on the goal term of F (1: Eq. (6))")
+    parser.add_argument("--prior-min-scale", type=float, default=0.0,
+                        help="floor on the prior's scale in F's KLs (0: Eq. (6))")
     parser.add_argument("--goal", type=int, default=0, help="goal index (0: south-east)")
     parser.add_argument("--starts", type=int, default=4)
     parser.add_argument("--seed", type=int, default=5)
     args = parser.parse_args(argv)
     torch.set_num_threads(1)
-    _, agent, env, frames = load_run(Path(args.run))
+    path = Path(args.run)
+    if not path.exists():
+        parser.error(f"{path}: no such run directory or agent file")
+    load = load_agent_file if path.is_file() else load_run
+    _, agent, env, frames = load(path)
     world_model, actor = agent.world_model, agent.actor
     planner = make_planner(world_model, PlannerConfig(
         iterations=args.iterations, lr=args.lr, prior_init_fraction=args.prior_init_fraction,
-        goal_weight=args.goal_weight))
+        goal_weight=args.goal_weight, prior_min_scale=args.prior_min_scale))
     habit = agent.policy().module[0]  # steps 1-2 of the habitual policy (HabitualLatent)
     print(f"{args.run} ({frames} frames), {args.iterations} iterations, lr {args.lr}, "
-          f"goal weight {args.goal_weight}")
+          f"goal weight {args.goal_weight}, prior scale floor {args.prior_min_scale}")
     env.set_seed(args.seed)
     shown = 0
     with torch.no_grad():

@@ -134,6 +134,52 @@ def test_goal_weight_multiplies_only_the_goal_term():
     assert torch.allclose(three.total - one.total, 2.0 * one.goal_nll)
 
 
+def test_prior_min_scale_floors_the_prior_scale_in_the_kl_only():
+    model = _vector_model()
+    torch.manual_seed(6)
+    h, c = torch.randn(2, HIDDEN), torch.randn(2, HIDDEN)
+    targets = plan_targets(torch.randn(2, 3), torch.randn(2, 3), 3)
+    z = torch.rand(2, 4, 4, model.z_dim) * 2 - 1
+    logits = torch.randn(2, 4, 3)
+    with torch.no_grad():
+        eq6 = plan_free_energy(model, h, c, targets, z, None, logits)
+        zero = plan_free_energy(model, h, c, targets, z, None, logits, prior_min_scale=0.0)
+        floored = plan_free_energy(model, h, c, targets, z, None, logits, True,
+                                   prior_min_scale=5.0)
+        # by hand: the prior at h_{t-2} and the plan's own states, every scale below 5
+        h0 = h.unsqueeze(1).expand(2, 4, HIDDEN)
+        hs, ht, ct = [], h0, c.unsqueeze(1).expand(2, 4, HIDDEN)
+        for k in range(4):
+            ht, ct = model.rnn(z[..., k, :], ht, ct)
+            hs.append(ht)
+        loc, scale = model.prior(torch.stack([h0, *hs[:-1]], -2))
+    assert torch.equal(zero.total, eq6.total)  # 0 is Eq. (6) exactly
+    assert scale.max() < 5.0  # so the floor replaces every scale
+    expected_kl = (0.5 * ((z - loc) / 5.0).pow(2).sum(-1)).sum(-1)
+    assert torch.allclose(floored.kl, expected_kl, rtol=1e-5)
+    assert (floored.kl < eq6.kl).all()  # a wider prior holds the plan less
+    assert torch.equal(floored.goal_nll, eq6.goal_nll)  # the likelihoods are untouched
+    assert torch.equal(floored.observation_nll, eq6.observation_nll)
+
+
+def test_a_prior_floor_lets_the_plan_move_further_from_a_sharp_prior():
+    model = _vector_model()
+    with torch.no_grad():  # a sharp prior (scale ~0.01 + 1e-3) and z that matters
+        model.prior.head.net[-1].bias[model.z_dim:] = -7.0
+        model.prior.head.net[-1].weight[model.z_dim:] = 0.0
+        model.rnn.cell.weight_ih.mul_(8.0)
+        model.decoder.net[-1].weight.mul_(4.0)
+    td = _td(model, (4,))
+    plain = _plan(ActiveInferencePlanner(model, iterations=80, lr=0.05), td)
+    floored = _plan(ActiveInferencePlanner(model, iterations=80, lr=0.05, prior_min_scale=0.5),
+                    td)
+    # held to the sharp prior the plans cost hundreds of nats of KL; floored, a few
+    assert (plain["plan_free_energy"] > 400).all() and (floored["plan_free_energy"] < 30).all()
+    # and the goal is explained at least as well in every env, clearly better over all four
+    assert (floored["plan_goal_nll"] <= plain["plan_goal_nll"] + 1e-3).all()
+    assert floored["plan_goal_nll"].sum() < plain["plan_goal_nll"].sum() - 2.0
+
+
 def test_a_larger_goal_weight_trades_prior_fit_for_a_better_explained_goal():
     model = _vector_model()
     with torch.no_grad():  # make the predictions depend on z enough for the trade-off to show
@@ -400,7 +446,8 @@ def test_a_pixel_goal_must_match_the_observation_shape_and_be_uint8_or_float():
 @pytest.mark.parametrize("kwargs", [
     {"horizon": 0}, {"num_candidates": 0}, {"iterations": 0}, {"keep_fraction": 0.0},
     {"keep_fraction": 1.5}, {"lr": 0.0}, {"decay": 1.0}, {"goal_weight": 0.0},
-    {"goal_weight": -1.0}, {"goal_weight": math.nan},
+    {"goal_weight": -1.0}, {"goal_weight": math.nan}, {"prior_min_scale": -0.1},
+    {"prior_min_scale": math.inf},
 ])
 def test_invalid_settings_raise_value_errors(kwargs):
     name = next(iter(kwargs))

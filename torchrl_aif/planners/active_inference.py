@@ -126,6 +126,9 @@ class ActiveInferencePlanner(LatentPlannerBase):
         goal_weight (float, optional): ``beta`` multiplying the goal term
             ``-sum_tau c_tau log p(x_goal | ...)`` in ``F`` (the precision of the goal
             preference against the KLs to the habitual prior); > 0. Default: 1.0 (Eq. (6)).
+        prior_min_scale (float, optional): floor on the prior's scale in the KLs (the
+            precision of the habitual prior the plan is held to); 0 keeps the model's prior,
+            Eq. (6). Default: 0.0.
         init_mu_std (float, optional): std of the random ``A^mu``. Default: 1.0.
         init_sigma_mean (float, optional): mean of the random ``A^sigma``. Default: 0.0.
         init_sigma_std (float, optional): std of the random ``A^sigma``. Default: 1.0.
@@ -211,6 +214,7 @@ class ActiveInferencePlanner(LatentPlannerBase):
         eps: float = 1e-8,
         keep_fraction: float = 0.5,
         goal_weight: float = 1.0,
+        prior_min_scale: float = 0.0,
         init_mu_std: float = 1.0,
         init_sigma_mean: float = 0.0,
         init_sigma_std: float = 1.0,
@@ -224,7 +228,7 @@ class ActiveInferencePlanner(LatentPlannerBase):
         **keys,
     ):
         super().__init__(world_model, horizon=horizon, keep_fraction=keep_fraction,
-                         goal_weight=goal_weight, **keys)
+                         goal_weight=goal_weight, prior_min_scale=prior_min_scale, **keys)
         if not (math.isfinite(lr) and lr > 0) or not 0.0 <= decay < 1.0:
             raise ValueError(f"need lr > 0 and decay in [0, 1), got lr={lr}, decay={decay}")
         self.num_candidates, self.iterations = num_candidates, iterations

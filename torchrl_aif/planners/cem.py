@@ -44,6 +44,7 @@ class CEMLatentPlanner(LatentPlannerBase):
         early_stop (bool, optional): Default: ``True``.
         keep_fraction (float, optional): as in ``ActiveInferencePlanner``. Default: 0.5.
         goal_weight (float, optional): as in ``ActiveInferencePlanner``. Default: 1.0.
+        prior_min_scale (float, optional): as in ``ActiveInferencePlanner``. Default: 0.0.
         **keys: ``goal``, ``observation_key``, ``goal_key``, ``state_keys``, ``belief_keys``,
             ``z_key``, ``is_init_key``, the diagnostic keys, ``write_predictions`` and
             ``max_decoder_rows``, as in
@@ -85,10 +86,11 @@ class CEMLatentPlanner(LatentPlannerBase):
         early_stop: bool = True,
         keep_fraction: float = 0.5,
         goal_weight: float = 1.0,
+        prior_min_scale: float = 0.0,
         **keys,
     ):
         super().__init__(world_model, horizon=horizon, keep_fraction=keep_fraction,
-                         goal_weight=goal_weight, **keys)
+                         goal_weight=goal_weight, prior_min_scale=prior_min_scale, **keys)
         self.population, self.num_elites = population, num_elites
         self.generations = generations
         if num_elites > population:

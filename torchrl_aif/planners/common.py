@@ -75,6 +75,7 @@ class LatentPlannerBase(TensorDictModuleBase):
         iterations_key: NestedKey = "plan_iterations",
         write_predictions: bool = True,
         max_decoder_rows: int | None = 512,
+        prior_min_scale: float = 0.0,
     ):
         super().__init__()
         if goal is None and goal_key is None:
@@ -82,7 +83,7 @@ class LatentPlannerBase(TensorDictModuleBase):
         self.world_model = world_model
         #: Eq. (6) and the selection rule, with their settings
         self.free_energy = GoalFreeEnergy(world_model, horizon, goal_weight, keep_fraction,
-                                          max_decoder_rows)
+                                          max_decoder_rows, prior_min_scale)
         self.obs_shape = tuple(world_model.obs_shape)
         if goal is not None:
             goal = torch.as_tensor(goal)  # [*obs] or [*batch, *obs]; checked again per call
@@ -106,6 +107,7 @@ class LatentPlannerBase(TensorDictModuleBase):
     # --- the settings of Eq. (6), held by self.free_energy ----------------------------------
     horizon = Forwarded("free_energy")
     goal_weight = Forwarded("free_energy")
+    prior_min_scale = Forwarded("free_energy")
     keep_fraction = Forwarded("free_energy")
     max_decoder_rows = Forwarded("free_energy", "max_rows")
 

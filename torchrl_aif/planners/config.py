@@ -34,6 +34,7 @@ class PlannerConfig:
     early_stop_rtol: float = 1e-3
     prior_init_fraction: float = 0.0  # share of candidates started at the habitual plan
     goal_weight: float = 1.0  # beta on the goal term of F; 1 is Eq. (6)
+    prior_min_scale: float = 0.0  # floor on the prior's scale in F's KLs; 0 is Eq. (6)
     num_elites: int = 32  # CEM only
     compile: bool = False
 
@@ -43,7 +44,8 @@ def make_planner(world_model, p: PlannerConfig, goal_key="goal_observation"):
     if p.mode == "cem":
         return CEMLatentPlanner(world_model, horizon=p.horizon, population=p.num_candidates,
                                 num_elites=p.num_elites, generations=p.iterations,
-                                goal_weight=p.goal_weight, goal_key=goal_key)
+                                goal_weight=p.goal_weight, prior_min_scale=p.prior_min_scale,
+                                goal_key=goal_key)
     return ActiveInferencePlanner(world_model, horizon=p.horizon,
                                   num_candidates=p.num_candidates, iterations=p.iterations,
                                   lr=p.lr, decay=p.decay, warm_start=p.warm_start,
@@ -51,4 +53,5 @@ def make_planner(world_model, p: PlannerConfig, goal_key="goal_observation"):
                                   early_stop_rtol=p.early_stop_rtol,
                                   prior_init_fraction=p.prior_init_fraction,
                                   goal_weight=p.goal_weight, compile=p.compile,
+                                  prior_min_scale=p.prior_min_scale,
                                   goal_key=goal_key)

@@ -85,6 +85,7 @@ def plan_free_energy(
     return_details: bool = False,
     max_rows: int | None = None,
     goal_weight: float = 1.0,
+    prior_min_scale: float = 0.0,
 ) -> PlanFreeEnergy:
     """Eq. (6) for plans ``z [E, K, N + 1, z_dim]`` from carried states ``h, c [E, H]``.
 
@@ -104,6 +105,11 @@ def plan_free_energy(
         goal_weight: ``beta``, the weight of the goal term in ``total``
             (``KL + observation NLL + beta * goal NLL``); 1 is Eq. (6). ``goal_nll`` is
             returned unweighted.
+        prior_min_scale: a floor on the prior's scale ``sigma_p`` in the KL terms (0: the
+            model's prior as it is, Eq. (6)). A habit trained long enough has prior scales at
+            the model's own floor (0.01) in some dimensions, where moving ``z`` by 0.1 costs
+            50 nats each; the floor bounds the precision of the habitual prior the plan is
+            held to, as ``goal_weight`` sets the precision of the goal.
     """
     steps = z.shape[-2]
     h0 = h.unsqueeze(1).expand(*z.shape[:2], h.shape[-1])
@@ -118,6 +124,8 @@ def plan_free_energy(
     with _section("plan_free_energy/prior_kl"):
         prior_loc, prior_scale = world_model.prior(
             torch.cat([h0.unsqueeze(-2), h_seq[..., :-1, :]], -2))
+        if prior_min_scale > 0:
+            prior_scale = prior_scale.clamp_min(prior_min_scale)
         if scale is None:
             kl = 0.5 * ((z - prior_loc) / prior_scale).pow(2).sum(-1)
         else:
@@ -213,6 +221,8 @@ class GoalFreeEnergy:
         world_model (VariationalRNN): the (frozen) model.
         horizon (int): ``N``, the future steps. Default: 8 (the paper's).
         goal_weight (float): ``beta`` on the goal term; 1 is Eq. (6). Default: 1.
+        prior_min_scale (float): floor on the prior's scale in the KLs; 0 (default) is
+            Eq. (6) with the model's prior as it is.
         keep_fraction (float): :func:`select_plan`'s kept share of plans. Default: 0.5.
         max_rows (int | None): most states per decoder call. Default: 512.
 
@@ -228,14 +238,18 @@ class GoalFreeEnergy:
     """
 
     def __init__(self, world_model: VariationalRNN, horizon: int = 8, goal_weight: float = 1.0,
-                 keep_fraction: float = 0.5, max_rows: int | None = 512):
+                 keep_fraction: float = 0.5, max_rows: int | None = 512,
+                 prior_min_scale: float = 0.0):
         self.world_model = world_model
         self.horizon, self.goal_weight = horizon, goal_weight
+        self.prior_min_scale = prior_min_scale
         self.keep_fraction, self.max_rows = keep_fraction, max_rows
 
     # validated settings (a bad value fails when set, naming the setting)
     horizon = Validated.positive_int()
     goal_weight = Validated(float, lambda v: math.isfinite(v) and v > 0, "a finite number > 0")
+    prior_min_scale = Validated(float, lambda v: math.isfinite(v) and v >= 0,
+                                "a finite number >= 0")
     keep_fraction = Validated(float, lambda v: 0.0 < v <= 1.0, "in (0, 1]")
     max_rows = Validated.positive_int(optional=True, name="max_decoder_rows")
 
@@ -249,7 +263,8 @@ class GoalFreeEnergy:
         instance of the model, such as one with detached weights)."""
         return plan_free_energy(world_model or self.world_model, h, c, targets, z, scale,
                                 goal_logits, return_details=return_details,
-                                max_rows=self.max_rows, goal_weight=self.goal_weight)
+                                max_rows=self.max_rows, goal_weight=self.goal_weight,
+                                prior_min_scale=self.prior_min_scale)
 
     def select(self, fe: PlanFreeEnergy) -> torch.Tensor:
         """The chosen plan per env (:func:`select_plan` on ``fe``)."""
@@ -257,4 +272,5 @@ class GoalFreeEnergy:
 
     def __repr__(self) -> str:
         return (f"GoalFreeEnergy(horizon={self.horizon}, goal_weight={self.goal_weight}, "
+                f"prior_min_scale={self.prior_min_scale}, "
                 f"keep_fraction={self.keep_fraction}, max_rows={self.max_rows})")
