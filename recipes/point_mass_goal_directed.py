@@ -149,6 +149,7 @@ class PlannerConfig:
     horizon: int = 8  # the paper's
     lr: float = 0.05  # RMSProp; the paper's 0.005 with 1000 iterations moves A^mu as far
     decay: float = 0.9
+    prior_min_scale: float = 0.0  # floor on the prior's scale in the plan's KLs; 0 is Eq. (6)
 
 
 @dataclass(frozen=True)
@@ -251,7 +252,8 @@ def make_planner(cfg: Config, world_model) -> ActiveInferencePlanner:
     p = cfg.planner
     return ActiveInferencePlanner(world_model, horizon=p.horizon,
                                   num_candidates=p.num_candidates, iterations=p.iterations,
-                                  lr=p.lr, decay=p.decay, goal_key="goal_observation")
+                                  lr=p.lr, decay=p.decay, prior_min_scale=p.prior_min_scale,
+                                  goal_key="goal_observation")
 
 
 # --- the run -------------------------------------------------------------------------------
