@@ -1,0 +1,41 @@
+"""The candidate-plan printer (scripts/planner_candidates.py) on a released agent."""
+
+import importlib.util
+import re
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[2]
+_spec = importlib.util.spec_from_file_location("planner_candidates",
+                                               ROOT / "scripts" / "planner_candidates.py")
+planner_candidates = importlib.util.module_from_spec(_spec)
+_spec.loader.exec_module(planner_candidates)
+AGENT = str(ROOT / "agents" / "gstart-seed0-100k.pt")
+
+
+def _chosen_kl(capsys, *extra):
+    planner_candidates.main([AGENT, "--goal", "1", "--starts", "1", "--iterations", "30",
+                             *extra])
+    out = capsys.readouterr().out
+    chosen = [line for line in out.splitlines() if line.endswith("<- chosen")]
+    assert len(chosen) == 1, out  # one start, one chosen plan among the 16 printed
+    assert len([line for line in out.splitlines() if line.lstrip().startswith("F ")]) == 16
+    return out, float(re.search(r"KL\s+([\d.]+)", chosen[0]).group(1))
+
+
+def test_a_released_agent_plans_and_the_prior_floor_lowers_the_chosen_plans_kl(capsys):
+    out, kl = _chosen_kl(capsys)
+    assert "(100020 frames)" in out and "prior scale floor 0.0" in out
+    floored_out, floored_kl = _chosen_kl(capsys, "--prior-min-scale", "0.1")
+    assert "prior scale floor 0.1" in floored_out
+    # README, Results: this agent's prior is sharp, so its plans pay thousands of nats of KL
+    # after 30 iterations (5753 measured; 606-819 after 100) and the floor cuts that twentyfold
+    # (287; 11-38 after 100)
+    assert kl > 2000 and floored_kl < kl / 10
+
+
+def test_a_missing_agent_is_an_error_naming_it(capsys):
+    with pytest.raises(SystemExit):
+        planner_candidates.main(["agents/no-such-agent.pt"])
+    assert "no such run directory or agent file" in capsys.readouterr().err
