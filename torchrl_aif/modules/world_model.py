@@ -280,6 +280,10 @@ class VariationalRNN(nn.Module):
             :class:`GaussianDecoder`): ``forward``, ``log_prob``, ``mean``.
         z_dim (int): latent size. hidden_size (int): LSTM size (256 is the authors' habit).
         mlp_size (int): width of the prior/posterior MLPs. min_scale (float): scale floor.
+        prior_min_scale (float | None): the prior's own scale floor (``None``: ``min_scale``).
+            A floor well above ``min_scale`` keeps the learned prior from sharpening to a
+            point, which would make any plan that leaves it pay a KL of hundreds of nats in
+            Eq. (6) (README "Design decisions").
 
     Examples:
         >>> model = VariationalRNN.for_pixels()
@@ -289,11 +293,16 @@ class VariationalRNN(nn.Module):
         (torch.Size([4, 10, 256]), torch.Size([4, 10]))
     """
 
-    def __init__(self, encoder, decoder, z_dim=16, hidden_size=256, mlp_size=256, min_scale=1e-2):
+    def __init__(self, encoder, decoder, z_dim=16, hidden_size=256, mlp_size=256, min_scale=1e-2,
+                 prior_min_scale: float | None = None):
         super().__init__()
+        for name, value in (("min_scale", min_scale), ("prior_min_scale", prior_min_scale)):
+            if value is not None and not (math.isfinite(value) and value > 0):
+                raise ValueError(f"{name} must be a finite number > 0, got {value!r}")
         self.encoder = encoder
         self.decoder = decoder
-        self.prior = LatentPrior(hidden_size, z_dim, mlp_size, min_scale)
+        self.prior = LatentPrior(hidden_size, z_dim, mlp_size,
+                                 min_scale if prior_min_scale is None else prior_min_scale)
         self.posterior = LatentPosterior(hidden_size, encoder.embed_size, z_dim, mlp_size,
                                          min_scale)
         self.rnn = RecurrentStep(z_dim, hidden_size)

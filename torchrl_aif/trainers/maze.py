@@ -45,6 +45,9 @@ class ModelConfig:
     mlp_size: int = 256  # prior / posterior MLP width
     sac_hidden: tuple[int, ...] = (256, 256)  # Haarnoja et al. (2019)
     kl_weight: float = 1.0  # free energy, Eq. (5)
+    # floor of the prior's scale (softplus(.) + floor); the posterior's stays 0.01. README
+    # "Design decisions": long training sharpens the prior until plans cannot leave it
+    prior_min_scale: float = 0.01
     # latent steering (README "Design decisions"); the defaults are the original method
     rl_latent: Literal["prior", "acting", "hybrid"] = "prior"  # RL state: prior z, acting z, both
     consistency_weight: float = 0.0  # actor on the posterior branch reproduces the taken action
@@ -207,6 +210,8 @@ def validate_config(cfg: Config) -> Config:
             "a finite number >= 0")
     require(finite(m.consistency_weight) and m.consistency_weight >= 0,
             "model.consistency_weight", m.consistency_weight, "a finite number >= 0")
+    require(finite(m.prior_min_scale) and m.prior_min_scale > 0, "model.prior_min_scale",
+            m.prior_min_scale, "a finite number > 0")
     check_device("device", cfg.device)
     return cfg
 
@@ -238,7 +243,8 @@ def make_agent(cfg: Config, env) -> HabitualAgent:
     obs_shape = env.observation_spec["observation"].shape
     action = env.action_spec
     world_model = VariationalRNN.for_pixels(obs_shape, z_dim=m.z_dim, hidden_size=m.hidden_size,
-                                            embed_size=m.embed_size, mlp_size=m.mlp_size)
+                                            embed_size=m.embed_size, mlp_size=m.mlp_size,
+                                            prior_min_scale=m.prior_min_scale)
     return HabitualAgent(world_model, action_dim=action.shape[-1],
                          action_high=float(action.space.high.max()), gamma=o.gamma,
                          hidden=m.sac_hidden, ou_theta=cfg.collector.ou_theta,
