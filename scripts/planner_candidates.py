@@ -20,7 +20,7 @@ from pathlib import Path
 import torch
 
 from torchrl_aif.planners.config import PlannerConfig, make_planner
-from torchrl_aif.trainers.maze import load_agent_file, load_run
+from torchrl_aif.trainers.maze import load_agent_or_run
 
 
 def main(argv=None):
@@ -41,8 +41,7 @@ def main(argv=None):
     path = Path(args.run)
     if not path.exists():
         parser.error(f"{path}: no such run directory or agent file")
-    load = load_agent_file if path.is_file() else load_run
-    _, agent, env, frames = load(path)
+    _, agent, env, frames = load_agent_or_run(path)
     world_model, actor = agent.world_model, agent.actor
     planner = make_planner(world_model, PlannerConfig(
         iterations=args.iterations, lr=args.lr, prior_init_fraction=args.prior_init_fraction,

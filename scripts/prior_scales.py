@@ -16,13 +16,12 @@ from pathlib import Path
 import torch
 
 from torchrl_aif.envs.torchrl_env import unwrap_maze
-from torchrl_aif.trainers.maze import load_agent_file, load_run
+from torchrl_aif.trainers.maze import load_agent_or_run
 
 
 def prior_scale_quantiles(path: Path, episodes: int, seed: int,
                           quantiles=(0.1, 0.5, 0.9)) -> dict:
-    load = load_agent_file if path.is_file() else load_run
-    _, agent, env, frames = load(path)
+    _, agent, env, frames = load_agent_or_run(path)
     torch.manual_seed(seed)
     env.set_seed(seed)
     with torch.no_grad():

@@ -29,7 +29,7 @@ import torch
 from torchrl.envs.utils import ExplorationType, set_exploration_type, step_mdp
 
 from torchrl_aif.envs import unwrap_maze
-from torchrl_aif.trainers.maze import load_agent_file, load_run
+from torchrl_aif.trainers.maze import load_agent_or_run
 
 
 def second_legs(agent, env, starts: int = 10, steps: int = 30, jitter: float = 1.0,
@@ -130,7 +130,7 @@ def main(argv=None):
     results = {}
     for spec in args.agents:
         path = Path(spec)
-        cfg, agent, env, frames = load_agent_file(path) if path.is_file() else load_run(path)
+        cfg, agent, env, frames = load_agent_or_run(path)
         legs = second_legs(agent, env, args.starts, args.steps, args.jitter, args.seed)
         results[spec] = {"frames": frames, "legs": legs}
         if args.episodes:

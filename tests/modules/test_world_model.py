@@ -33,6 +33,30 @@ def test_filter_and_imagine_shapes():
     assert h_seq.shape == (2, 3, 32)
 
 
+def test_prior_min_scale_floors_the_prior_only():
+    wm = VariationalRNN.for_pixels(z_dim=4, hidden_size=32, embed_size=32, prior_min_scale=0.3)
+    with torch.no_grad():  # softplus(-50) ~ 0: each head's scale sits on its floor
+        for head in (wm.prior.head, wm.posterior.head):
+            head.net[-1].weight.zero_()
+            head.net[-1].bias[4:] = -50.0
+    out = wm.filter(_pixels(2, 5))
+    assert torch.allclose(out.prior_scale, torch.full((2, 5, 4), 0.3))
+    assert torch.allclose(out.posterior_scale, torch.full((2, 5, 4), 0.01))
+    _, scale = wm.prior(torch.zeros(3, 32))
+    assert torch.allclose(scale, torch.full((3, 4), 0.3))
+    # None keeps the shared floor
+    assert VariationalRNN.for_pixels(z_dim=4, hidden_size=32, embed_size=32,
+                                     min_scale=0.05).prior.head.min_scale == 0.05
+
+
+@pytest.mark.parametrize("kwargs", [{"prior_min_scale": 0.0}, {"prior_min_scale": float("nan")},
+                                    {"min_scale": -1.0}])
+def test_scale_floors_must_be_positive(kwargs):
+    name = next(iter(kwargs))
+    with pytest.raises(ValueError, match=f"{name} must be a finite number > 0"):
+        VariationalRNN.for_pixels(z_dim=4, hidden_size=32, embed_size=32, **kwargs)
+
+
 def test_kl_is_zero_when_posterior_equals_prior_and_positive_otherwise():
     loc, scale = torch.randn(5, 4).tanh(), torch.rand(5, 4) + 0.1
     assert torch.allclose(gaussian_kl(loc, scale, loc, scale), torch.zeros(5), atol=1e-6)

@@ -50,6 +50,26 @@ def test_target_entropy_sets_the_temperature_target_and_defaults_to_minus_action
         env.close()
 
 
+def test_model_prior_min_scale_reaches_the_prior_and_is_validated():
+    from torchrl_aif.trainers.maze import (
+        ConfigError,
+        load_layout,
+        make_agent,
+        make_eval_env,
+        parse_config,
+        validate_config,
+    )
+
+    for overrides, expected in (([], 0.01), (["model.prior_min_scale=0.1"], 0.1)):
+        cfg = validate_config(parse_config(["preset=smoke", *overrides]))
+        env = make_eval_env(cfg, load_layout(cfg))
+        model = make_agent(cfg, env).world_model
+        assert (model.prior.head.min_scale, model.posterior.head.min_scale) == (expected, 0.01)
+        env.close()
+    with pytest.raises(ConfigError, match=r"model\.prior_min_scale=0\.0 is out of range"):
+        validate_config(parse_config(["preset=smoke", "model.prior_min_scale=0"]))
+
+
 def test_start_probs_reach_the_training_env_only():
     from torchrl_aif.envs import unwrap_maze
     from torchrl_aif.trainers.maze import (

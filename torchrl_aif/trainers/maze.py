@@ -31,7 +31,8 @@ from torchrl_aif.utils.checkpoint import rng_state
 from torchrl_aif.utils.config import ConfigError, check_device, finite, require
 
 __all__ = ["FIXED_ON_RESUME", "PRESETS", "CollectorConfig", "Config", "EvalConfig",
-           "ModelConfig", "OptimConfig", "ReplayConfig", "load_agent_file", "load_layout",
+           "ModelConfig", "OptimConfig", "ReplayConfig", "load_agent_file",
+           "load_agent_or_run", "load_layout",
            "load_run", "make_agent", "make_env", "make_eval_env", "parse_config", "run_layout",
            "save_checkpoint", "validate_config"]
 
@@ -288,6 +289,15 @@ def load_agent_file(path: Path):
 
     agent, _, card = load_released_agent(path, build)
     return holder["cfg"], agent, holder["env"], card.get("frames")
+
+
+def load_agent_or_run(path: Path):
+    """A released agent file (:func:`load_agent_file`) or a run directory (:func:`load_run`):
+    ``(train config, agent, eval env, frames)``."""
+    path = Path(path)
+    if not path.exists():
+        raise FileNotFoundError(f"{path}: no such run directory or agent file")
+    return load_agent_file(path) if path.is_file() else load_run(path)
 
 
 def make_eval_env(train_cfg, layout: MazeLayout):
