@@ -70,14 +70,26 @@ def resume_progress(path: Path, settings: dict, overwrite: bool):
     """Episodes already played by an interrupted evaluation with the same settings, and a
     writer that appends each new episode to ``progress.jsonl`` as it finishes."""
     done = {"habitual": [], "goal_directed": []}
+    settings = json.loads(json.dumps(settings))
     if path.exists():
         lines = [json.loads(x) for x in path.read_text().splitlines() if x.strip()]
-        if lines and lines[0].get("settings") != json.loads(json.dumps(settings)):
+        stored = lines[0].get("settings", {}) if lines else {}
+        # more episodes of the same evaluation extend it: episode i's reset and torch seed do
+        # not depend on the total, so the first episodes are the ones already played
+        extends = (lines and {**stored, "episodes": settings["episodes"]} == settings
+                   and stored.get("episodes", 0) < settings["episodes"])
+        if lines and stored != settings and not extends:
             if not overwrite:
                 raise ConfigError(f"{path} holds an evaluation with other settings "
-                                  f"({lines[0].get('settings')}); choose another out_dir or "
-                                  "pass overwrite=true to discard it")
+                                  f"({stored}); choose another out_dir or pass overwrite=true "
+                                  "to discard it (more episodes of the same evaluation "
+                                  "extend it)")
             lines = []
+        if extends:
+            print(f"extending the evaluation in {path} from {stored['episodes']} to "
+                  f"{settings['episodes']} episodes")
+            lines[0] = {"settings": settings}
+            path.write_text("".join(json.dumps(x) + "\n" for x in lines))
         for line in lines[1:]:
             done[line["policy"]].append(line["record"])
         done = {k: records_from_json(v) for k, v in done.items()}

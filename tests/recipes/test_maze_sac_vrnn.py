@@ -159,9 +159,19 @@ def test_smoke_preset_runs_end_to_end_and_writes_its_outputs(tmp_path):
         return {k: [{f: v for f, v in r.items() if f != "planning_seconds"} for r in rows]
                 for k, rows in records.items()}
     assert untimed(again["records"]) == untimed(result["records"])
+    # more episodes of the same evaluation extend it: the first two are kept, not replayed
+    out = subprocess.run(gd[:3] + ["episodes=3"] + gd[4:], capture_output=True, text=True,
+                         timeout=300, env=ENV, cwd=ROOT)
+    assert out.returncode == 0, out.stderr[-3000:]
+    assert "from 2 to 3 episodes" in out.stdout and "2 habitual episode(s) done" in out.stdout
+    longer = json.loads((out_dir / "goal_directed.json").read_text())
+    assert longer["habitual"]["episodes"] == 3 and longer["goal_directed"]["episodes"] == 3
+    assert {k: v[:2] for k, v in untimed(longer["records"]).items()} == untimed(result["records"])
+    assert json.loads((out_dir / "progress.jsonl").read_text().splitlines()[0])[
+        "settings"]["episodes"] == 3
     # other settings into the same out_dir, or a run that does not exist: exit 2
-    out = subprocess.run(gd[:-1] + [f"out_dir={out_dir}", "seed=5"], capture_output=True,
-                         text=True, timeout=300, env=ENV, cwd=ROOT)
+    out = subprocess.run(gd[:-1] + [f"out_dir={out_dir}", "episodes=3", "seed=5"],
+                         capture_output=True, text=True, timeout=300, env=ENV, cwd=ROOT)
     assert out.returncode == 2 and "other settings" in out.stderr
     # the habitual rows alone (no planning), e.g. for many test episodes
     hab_dir = tmp_path / "habitual_only"
