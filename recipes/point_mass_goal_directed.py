@@ -97,6 +97,7 @@ class ModelConfig:
     embed_size: int = 32  # MLP encoder output
     mlp_size: int = 64  # prior / posterior MLP width
     decoder_min_scale: float = 0.01  # floor of the Gaussian likelihood's scale
+    prior_min_scale: float = 0.01  # floor of the prior's scale (the posterior's stays 0.01)
     sac_hidden: tuple[int, ...] = (64, 64)
     kl_weight: float = 0.1  # on the KL of Eq. (5); see the module docstring
     # latent steering (README "Design decisions"): the maze's hybrid design (without the
@@ -210,6 +211,9 @@ def parse_config(argv: list[str]) -> Config:
     if cfg.load:  # a loaded agent keeps its environment and model; the rest may change
         saved = config_from_dict(Config, json.loads((Path(cfg.load) / "config.json").read_text()))
         cfg = dataclasses.replace(cfg, env=saved.env, model=saved.model)
+    if not (math.isfinite(cfg.model.prior_min_scale) and cfg.model.prior_min_scale > 0):
+        raise ConfigError(f"model.prior_min_scale={cfg.model.prior_min_scale!r} is out of "
+                          "range: expected a finite number > 0")
     return cfg
 
 
@@ -234,7 +238,8 @@ def make_env(cfg: Config, seed: int, goal_observation: bool = False, policy=None
 def make_agent(cfg: Config, obs_dim: int) -> HabitualAgent:
     m, o = cfg.model, cfg.optim
     world_model = VariationalRNN.for_vectors(obs_dim, z_dim=m.z_dim, hidden_size=m.hidden_size,
-                                             embed_size=m.embed_size, mlp_size=m.mlp_size)
+                                             embed_size=m.embed_size, mlp_size=m.mlp_size,
+                                             prior_min_scale=m.prior_min_scale)
     world_model.decoder.min_scale = m.decoder_min_scale
     agent = HabitualAgent(world_model, action_dim=2, action_high=cfg.env.max_step,
                           gamma=o.gamma, hidden=m.sac_hidden, ou_theta=cfg.collector.ou_theta,

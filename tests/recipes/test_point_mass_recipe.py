@@ -47,6 +47,17 @@ def test_start_probs_reach_the_training_env_only():
     evaluation.close()
 
 
+def test_model_prior_min_scale_reaches_the_prior_and_is_validated():
+    import pytest
+
+    recipe = _recipe()
+    for overrides, expected in (([], 0.01), (["model.prior_min_scale=0.1"], 0.1)):
+        model = recipe.make_agent(recipe.parse_config(overrides), obs_dim=4).world_model
+        assert (model.prior.head.min_scale, model.posterior.head.min_scale) == (expected, 0.01)
+    with pytest.raises(recipe.ConfigError, match=r"model\.prior_min_scale=-0\.1 is out of range"):
+        recipe.parse_config(["model.prior_min_scale=-0.1"])
+
+
 def test_smoke_run_trains_plans_and_reports(tmp_path):
     run_dir = tmp_path / "pm"
     out = subprocess.run([sys.executable, str(ROOT / "recipes" / "point_mass_goal_directed.py"),
