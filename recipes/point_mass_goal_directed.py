@@ -75,7 +75,7 @@ from torchrl_aif.modules import VariationalRNN
 from torchrl_aif.planners import ActiveInferencePlanner
 from torchrl_aif.trainers import HabitualAgent, JointTrainer, JointUpdater
 from torchrl_aif.utils import apply_overrides, config_from_dict
-from torchrl_aif.utils.config import ConfigError, config_to_dict
+from torchrl_aif.utils.config import ConfigError, config_to_dict, finite, require
 
 
 # --- configuration --------------------------------------------------------------------------
@@ -211,9 +211,8 @@ def parse_config(argv: list[str]) -> Config:
     if cfg.load:  # a loaded agent keeps its environment and model; the rest may change
         saved = config_from_dict(Config, json.loads((Path(cfg.load) / "config.json").read_text()))
         cfg = dataclasses.replace(cfg, env=saved.env, model=saved.model)
-    if not (math.isfinite(cfg.model.prior_min_scale) and cfg.model.prior_min_scale > 0):
-        raise ConfigError(f"model.prior_min_scale={cfg.model.prior_min_scale!r} is out of "
-                          "range: expected a finite number > 0")
+    require(finite(cfg.model.prior_min_scale) and cfg.model.prior_min_scale > 0,
+            "model.prior_min_scale", cfg.model.prior_min_scale, "a finite number > 0")
     return cfg
 
 

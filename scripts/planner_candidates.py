@@ -39,9 +39,10 @@ def main(argv=None):
     args = parser.parse_args(argv)
     torch.set_num_threads(1)
     path = Path(args.run)
-    if not path.exists():
-        parser.error(f"{path}: no such run directory or agent file")
-    _, agent, env, frames = load_agent_or_run(path)
+    try:
+        _, agent, env, frames = load_agent_or_run(path)
+    except FileNotFoundError as err:
+        parser.error(str(err))
     world_model, actor = agent.world_model, agent.actor
     planner = make_planner(world_model, PlannerConfig(
         iterations=args.iterations, lr=args.lr, prior_init_fraction=args.prior_init_fraction,
