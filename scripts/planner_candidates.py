@@ -3,9 +3,12 @@
 For ``--starts`` episode starts whose effective goal is ``--goal``, runs the gradient planner
 once (from the start state, as at the first env step) and prints, for each of its candidate
 plans sorted by free energy: ``F``, the goal term, the KL terms, the expected steps ``l`` and
-the actor's first action (``2 tanh(mu)``, deterministic) if that plan's ``z_t`` were used. It
-shows whether the plans differ in how well they explain the goal, and whether the actor would
-follow them.
+the actor's first action (``2 tanh(mu)``, deterministic) if that plan's ``z_t`` were used, and
+the move the world model predicts for that ``z_t`` (the implied action: of a 9 x 9 grid of
+actions played from the start in the env, the one whose real next frame the decoder's
+prediction explains best; :func:`~torchrl_aif.evaluation.latent_action_agreement`). It shows
+whether the plans differ in how well they explain the goal, whether the actor would follow
+them, and whether the actor executes the move the model predicts for the plan.
 
     python scripts/planner_candidates.py runs/paper-seed0 --iterations 100 --lr 0.05
     python scripts/planner_candidates.py runs/paper-seed0 --iterations 1000 --lr 0.005
@@ -19,8 +22,10 @@ from pathlib import Path
 
 import torch
 
+from torchrl_aif.envs.torchrl_env import unwrap_maze
+from torchrl_aif.evaluation import action_grid, latent_action_agreement, maze_candidate_frames
 from torchrl_aif.planners.config import PlannerConfig, make_planner
-from torchrl_aif.trainers.maze import load_agent_or_run
+from torchrl_aif.trainers.maze import load_agent_or_run, make_eval_env
 
 
 def main(argv=None):
@@ -40,7 +45,7 @@ def main(argv=None):
     torch.set_num_threads(1)
     path = Path(args.run)
     try:
-        _, agent, env, frames = load_agent_or_run(path)
+        cfg, agent, env, frames = load_agent_or_run(path)
     except FileNotFoundError as err:
         parser.error(str(err))
     world_model, actor = agent.world_model, agent.actor
@@ -50,6 +55,9 @@ def main(argv=None):
     habit = agent.policy().module[0]  # steps 1-2 of the habitual policy (HabitualLatent)
     print(f"{args.run} ({frames} frames), {args.iterations} iterations, lr {args.lr}, "
           f"goal weight {args.goal_weight}, prior scale floor {args.prior_min_scale}")
+    # the candidate frames come from a second env, so the episodes shown do not depend on them
+    probe_env = make_eval_env(cfg, unwrap_maze(env).layout)
+    grid = action_grid(actor.action_high)
     env.set_seed(args.seed)
     shown = 0
     with torch.no_grad():
@@ -65,14 +73,19 @@ def main(argv=None):
                                           td["belief_c"][None])
             action = 2 * torch.tanh(actor(plans["feature"])[0])
             hab = (2 * torch.tanh(actor(habitual)[0])).reshape(-1).tolist()
+            frames = maze_candidate_frames(probe_env, td["position"].tolist(), grid)
+            implied = latent_action_agreement(world_model, actor, plans["feature"][None],
+                                              frames[None], grid, details=True)["implied"][0]
             print(f"start {[round(v, 2) for v in td['position'].tolist()]}, goal "
                   f"{args.goal}; habitual first action ({hab[0]:+.2f}, {hab[1]:+.2f})")
             for k in plans["free_energy"].argsort().tolist():
                 print(f"  F {plans['free_energy'][k]:8.1f}  goal NLL {plans['goal_nll'][k]:8.1f}"
                       f"  KL {plans['kl'][k]:6.1f}  l {plans['expected_steps'][k]:.2f}  first "
-                      f"action ({action[k, 0]:+.2f}, {action[k, 1]:+.2f})"
+                      f"action ({action[k, 0]:+.2f}, {action[k, 1]:+.2f}), implied "
+                      f"({implied[k, 0]:+.1f}, {implied[k, 1]:+.1f})"
                       + ("  <- chosen" if plans["chosen"][k] else ""))
     env.close()
+    probe_env.close()
 
 
 if __name__ == "__main__":

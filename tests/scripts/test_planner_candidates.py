@@ -20,7 +20,13 @@ def _chosen_kl(capsys, *extra):
     out = capsys.readouterr().out
     chosen = [line for line in out.splitlines() if line.endswith("<- chosen")]
     assert len(chosen) == 1, out  # one start, one chosen plan among the 16 printed
-    assert len([line for line in out.splitlines() if line.lstrip().startswith("F ")]) == 16
+    plans = [line for line in out.splitlines() if line.lstrip().startswith("F ")]
+    assert len(plans) == 16
+    for line in plans:  # the world model's implied move: a point of the 9 x 9 grid on [-2, 2]^2
+        implied = re.search(r"implied \(([+-]\d\.\d), ([+-]\d\.\d)\)", line)
+        assert implied, line
+        assert all(abs(float(v)) <= 2 and float(v) * 2 == round(float(v) * 2)
+                   for v in implied.groups()), line
     return out, float(re.search(r"KL\s+([\d.]+)", chosen[0]).group(1))
 
 

@@ -13,7 +13,7 @@ from collections.abc import Sequence
 import torch
 import torch.nn.functional as F
 
-__all__ = ["maze_steerability", "z_steerability"]
+__all__ = ["default_starts", "maze_steerability", "z_steerability"]
 
 
 @torch.no_grad()
@@ -98,22 +98,28 @@ def z_steerability(world_model, actor, observations: torch.Tensor, directions: t
     return out
 
 
+def default_starts(layout) -> list[tuple[float, float]]:
+    """The maze probes' start positions: the start area's centre and its four corners pulled
+    in by a quarter."""
+    x0, x1, y0, y1 = layout.start_area
+    cx, cy, dx, dy = (x0 + x1) / 2, (y0 + y1) / 2, 0.75 * (x1 - x0) / 2, 0.75 * (y1 - y0) / 2
+    return [(cx, cy), (cx - dx, cy - dy), (cx - dx, cy + dy), (cx + dx, cy - dy),
+            (cx + dx, cy + dy)]
+
+
 def maze_steerability(world_model, actor, env, starts: Sequence[tuple[float, float]] | None =
                       None, num_samples: int = 1024, seed: int = 0) -> dict:
     """:func:`z_steerability` at start positions of a maze env (TorchRL ``make_maze_env``).
 
-    ``starts`` default: the start area's centre and its four corners pulled in by a quarter.
+    ``starts`` default: :func:`default_starts` (the start area's centre and its four corners
+    pulled in by a quarter).
     Resets ``env`` (with ``options={"position": ...}``); the caller's next evaluation should
     reseed it, as :func:`~torchrl_aif.evaluation.evaluate_policy` does.
     """
     from torchrl_aif.envs.torchrl_env import unwrap_maze  # the maze (PyBullet) only here
 
     layout = unwrap_maze(env).layout
-    if starts is None:
-        x0, x1, y0, y1 = layout.start_area
-        cx, cy, dx, dy = (x0 + x1) / 2, (y0 + y1) / 2, 0.75 * (x1 - x0) / 2, 0.75 * (y1 - y0) / 2
-        starts = [(cx, cy), (cx - dx, cy - dy), (cx - dx, cy + dy), (cx + dx, cy - dy),
-                  (cx + dx, cy + dy)]
+    starts = default_starts(layout) if starts is None else starts
     obs, dirs = [], []
     for xy in starts:
         td = env.reset(options={"position": tuple(map(float, xy))})
