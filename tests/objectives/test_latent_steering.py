@@ -136,6 +136,8 @@ def test_consistency_loss_is_zero_when_the_actor_already_reproduces_the_action()
     ({"rl_latent": "posterior"}, "rl_latent"),
     ({"consistency_weight": -1.0}, "consistency_weight"),
     ({"consistency_weight": float("nan")}, "consistency_weight"),
+    ({"prior_predictive_weight": -1.0}, "prior_predictive_weight"),
+    ({"prior_predictive_weight": float("inf")}, "prior_predictive_weight"),
 ])
 def test_invalid_latent_steering_options_name_the_option(kwargs, message):
     with pytest.raises(ValueError, match=message):
@@ -162,3 +164,41 @@ def test_which_losses_read_the_acting_latent_and_which_train_the_prior(
     changed = float(agent.loss(other)["loss_qvalue"]) != pytest.approx(
         float(losses["loss_qvalue"]), rel=1e-6)
     assert changed is q_depends_on_z
+
+
+@pytest.mark.parametrize("rl_latent", ["prior", "acting", "hybrid"])
+def test_prior_predictive_nll_scores_the_next_frame_from_the_prior_branch(rl_latent):
+    td = _batch()
+    agent = _agent(rl_latent=rl_latent, prior_predictive_weight=2.0)
+    agent.loss.sample = False  # latents at their means: the value can be recomputed by hand
+    losses = agent.loss(td.clone())
+    assert "loss_prior_nll" in agent.loss.out_keys
+    wm = agent.world_model
+    with torch.no_grad():  # x_{t+1} predicted from LSTM(mu_p(h_{t-1}), h_{t-1})
+        h = wm.prior_step(td_belief(agent, td, "belief_h"), td_belief(agent, td, "belief_c"),
+                          sample=False)[0]
+        nll = -wm.decoder.log_prob(wm.decoder(h), td["next", "observation"])
+    assert float(losses["loss_prior_nll"]) == pytest.approx(2.0 * float(nll.mean()), rel=1e-5)
+    # the next frames are its targets: changing one changes the term
+    other = td.clone()
+    other["next", "observation"][0, 2] = 255 - other["next", "observation"][0, 2]
+    assert float(agent.loss(other)["loss_prior_nll"]) != pytest.approx(
+        float(losses["loss_prior_nll"]), rel=1e-6)
+    losses["loss_prior_nll"].backward()
+    for part in (wm.decoder, wm.rnn, wm.prior):
+        assert any(p.grad is not None and p.grad.abs().sum() > 0 for p in part.parameters()), \
+            type(part).__name__
+    assert all(p.grad is None for p in agent.actor.parameters())
+
+
+def td_belief(agent, td, key):
+    """The filtered belief the joint loss writes into the batch."""
+    batch = td.clone()
+    agent.loss(batch)
+    return batch[key]
+
+
+def test_without_prior_predictive_weight_there_is_no_such_loss():
+    agent = _agent()
+    assert "loss_prior_nll" not in agent.loss(_batch()).keys()
+    assert "loss_prior_nll" not in agent.loss.out_keys

@@ -83,13 +83,29 @@ def test_resume_overrides_that_cannot_apply_are_refused_and_leave_the_config(tmp
     run_dir.mkdir()
     (run_dir / "config.json").write_text(json.dumps(config_to_dict(Config())))
     before = _snapshot(run_dir)
-    for arg, key in (("model.hidden_size=64", "model"), ("replay.max_episodes=5",
-                                                         "replay.max_episodes")):
+    for arg, key in (("model.hidden_size=64", "model.hidden_size"),
+                     ("model.sac_hidden=(64,64)", "model.sac_hidden"),
+                     ("replay.max_episodes=5", "replay.max_episodes")):
         out = _run(f"resume={run_dir}", arg)
         assert out.returncode == 2 and f"{key} cannot change on resume" in out.stderr
     out = _run(f"resume={run_dir}")  # no checkpoint to resume from
     assert out.returncode == 2 and "no checkpoint" in out.stderr
     assert _snapshot(run_dir) == before
+
+
+def test_a_resumed_run_may_change_its_losses_weights_but_not_its_networks(tmp_path):
+    from torchrl_aif.trainers.maze import Config, parse_config
+    from torchrl_aif.utils.config import ConfigError, config_to_dict
+    run_dir = tmp_path / "run"
+    run_dir.mkdir()
+    (run_dir / "config.json").write_text(json.dumps(config_to_dict(Config())))
+    cfg = parse_config([f"resume={run_dir}", "model.consistency_weight=10",
+                        "model.prior_predictive_weight=1", "model.kl_weight=0.5"])
+    assert (cfg.model.consistency_weight, cfg.model.prior_predictive_weight,
+            cfg.model.kl_weight) == (10.0, 1.0, 0.5)
+    assert cfg.model.hidden_size == Config().model.hidden_size and cfg.resume == str(run_dir)
+    with pytest.raises(ConfigError, match="model.z_dim cannot change on resume"):
+        parse_config([f"resume={run_dir}", "model.z_dim=8"])
 
 
 def test_overwrite_moves_the_old_run_aside_and_a_stale_lock_is_taken_over(tmp_path):

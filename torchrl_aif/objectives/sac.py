@@ -176,6 +176,15 @@ class JointWorldModelSACLoss(LossModule):
       space, the posterior learning the ``z`` that makes the unchanged actor execute the
       movement, instead of pulling the policy towards its own replayed behaviour.
     - ``score_last_next``: passed to :class:`FreeEnergyLoss` (score the terminal frame).
+    - ``prior_predictive_weight > 0``: adds ``loss_prior_nll``, that weight times the decoder's
+      NLL of the next observation ``x_{t+1}`` predicted from the prior branch
+      ``LSTM(z^p_t, h_{t-1})``, ``z^p_t ~ p(. | h_{t-1})`` (the state the actor is trained on
+      in ``"prior"`` and ``"hybrid"``; the same sample). The free energy trains the decoder on
+      posterior states only, so near the prior, where a plan starts and where RL trains the
+      actor to do the habit whatever ``z`` is, the model's predictions are extrapolations that
+      the actor need not execute. With the term the model predicts there what the habit does,
+      and a plan must move ``z`` to where the prediction changes. Gradients reach the decoder,
+      the LSTM, the prior and, through ``h_{t-1}``, the posterior and the encoder.
 
     Tensordict keys (change them with :meth:`set_keys`; the free-energy loss follows):
     ``observation``, ``action``, ``reward`` and ``terminated`` (read under ``"next"``),
@@ -210,7 +219,7 @@ class JointWorldModelSACLoss(LossModule):
                  terminated_key="terminated", mask_key=("collector", "mask"), rl_weight=1.0,
                  rl_latent: str = "prior", consistency_weight: float = 0.0,
                  score_last_next: bool = False, z_key="z",
-                 consistency_trains_actor: bool = True):
+                 consistency_trains_actor: bool = True, prior_predictive_weight: float = 0.0):
         super().__init__()
         if rl_latent not in ("prior", "acting", "hybrid"):
             raise ValueError(f"rl_latent must be 'prior', 'acting' or 'hybrid', got "
@@ -218,8 +227,12 @@ class JointWorldModelSACLoss(LossModule):
         if not (consistency_weight >= 0 and math.isfinite(consistency_weight)):
             raise ValueError(f"consistency_weight must be finite and >= 0, got "
                              f"{consistency_weight}")
+        if not (prior_predictive_weight >= 0 and math.isfinite(prior_predictive_weight)):
+            raise ValueError(f"prior_predictive_weight must be finite and >= 0, got "
+                             f"{prior_predictive_weight}")
         self.world_model = world_model
         self.sac = sac
+        self.prior_predictive_weight = float(prior_predictive_weight)
         self.free_energy = FreeEnergyLoss(world_model, kl_weight,
                                           score_last_next=score_last_next)
         self.rl_weight = float(rl_weight)
@@ -240,7 +253,8 @@ class JointWorldModelSACLoss(LossModule):
 
     @property
     def out_keys(self) -> list[str]:
-        extra = ["loss_consistency"] if self.consistency_weight > 0 else []
+        extra = (["loss_consistency"] if self.consistency_weight > 0 else []) + (
+            ["loss_prior_nll"] if self.prior_predictive_weight > 0 else [])
         return self.free_energy.out_keys + self.sac.out_keys + extra
 
     def _forward_value_estimator_keys(self, **kwargs) -> None:
@@ -304,6 +318,8 @@ class JointWorldModelSACLoss(LossModule):
                 actor_feature = self.rl_features(bh, bc)
         else:
             feature = self.rl_features(bh, bc)
+        prior_state = actor_feature if self.rl_latent == "hybrid" else (
+            feature if self.rl_latent == "prior" else None)
         mask = tensordict.get(keys.mask, None)
         action = tensordict.get(keys.action)
         next_obs = tensordict.get(("next", keys.observation))
@@ -341,6 +357,11 @@ class JointWorldModelSACLoss(LossModule):
         out.update(sac)
         if consistency is not None:
             out.set("loss_consistency", consistency)
+        if self.prior_predictive_weight > 0:
+            if prior_state is None:  # "acting": no prior-branch state computed yet
+                prior_state = self.rl_features(bh, bc)
+            nll = -wm.decoder.log_prob(wm.decoder(prior_state), next_obs)
+            out.set("loss_prior_nll", self.prior_predictive_weight * masked_mean(nll, mask))
         return out
 
     @staticmethod

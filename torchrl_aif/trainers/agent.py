@@ -36,7 +36,8 @@ class HabitualAgent(nn.Module):
         kl_weight (float): weight of the KL term of the free energy.
         target_entropy (float | "auto"): the temperature's target entropy, in nats of the
             scaled action; ``"auto"`` is SAC's ``-|A|``.
-        rl_latent, consistency_weight, score_last_next, consistency_trains_actor: the
+        rl_latent, consistency_weight, score_last_next, consistency_trains_actor,
+        prior_predictive_weight: the
             latent-steering options of
             :class:`~torchrl_aif.objectives.JointWorldModelSACLoss` (defaults: the original
             method).
@@ -47,7 +48,7 @@ class HabitualAgent(nn.Module):
                  kl_weight: float = 1.0, tau: float = 0.005, init_alpha: float = 1.0,
                  rl_latent: str = "prior", consistency_weight: float = 0.0,
                  score_last_next: bool = False, consistency_trains_actor: bool = True,
-                 target_entropy="auto"):
+                 target_entropy="auto", prior_predictive_weight: float = 0.0):
         super().__init__()
         feat = world_model.hidden_size
         self.world_model = world_model
@@ -60,7 +61,8 @@ class HabitualAgent(nn.Module):
                                            rl_latent=rl_latent,
                                            consistency_weight=consistency_weight,
                                            score_last_next=score_last_next,
-                                           consistency_trains_actor=consistency_trains_actor)
+                                           consistency_trains_actor=consistency_trains_actor,
+                                           prior_predictive_weight=prior_predictive_weight)
         self.ou_theta = ou_theta
 
     def policy(self, planner=None):

@@ -54,6 +54,9 @@ class ModelConfig:
     consistency_weight: float = 0.0  # actor on the posterior branch reproduces the taken action
     consistency_trains_actor: bool = True  # False: that term trains the latent side only
     score_last_frame: bool = False  # the free energy also scores each slice's last next frame
+    # the decoder also predicts x_{t+1} from the habit's own latent (a prior sample), weight
+    # of that NLL; 0: off (README "Design decisions")
+    prior_predictive_weight: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -137,8 +140,12 @@ PRESETS = {
 }
 
 
-#: What a resumed run cannot change: the networks' shapes and the buffer's capacity.
-FIXED_ON_RESUME = ("model", "replay.max_episodes", "replay.on_disk", "max_steps", "layout")
+#: What a resumed run cannot change: the networks' shapes, the buffer's capacity and the maze.
+#: The losses' weights and options (``model.kl_weight``, ``model.consistency_weight``, ...) may
+#: change: a run can be continued with another objective.
+FIXED_ON_RESUME = ("model.z_dim", "model.hidden_size", "model.embed_size", "model.mlp_size",
+                   "model.sac_hidden", "replay.max_episodes", "replay.on_disk", "max_steps",
+                   "layout")
 
 
 def parse_config(argv: list[str]) -> Config:
@@ -213,6 +220,8 @@ def validate_config(cfg: Config) -> Config:
             "model.consistency_weight", m.consistency_weight, "a finite number >= 0")
     require(finite(m.prior_min_scale) and m.prior_min_scale > 0, "model.prior_min_scale",
             m.prior_min_scale, "a finite number > 0")
+    require(finite(m.prior_predictive_weight) and m.prior_predictive_weight >= 0,
+            "model.prior_predictive_weight", m.prior_predictive_weight, "a finite number >= 0")
     check_device("device", cfg.device)
     return cfg
 
@@ -253,6 +262,7 @@ def make_agent(cfg: Config, env) -> HabitualAgent:
                          rl_latent=m.rl_latent, consistency_weight=m.consistency_weight,
                          score_last_next=m.score_last_frame,
                          consistency_trains_actor=m.consistency_trains_actor,
+                         prior_predictive_weight=m.prior_predictive_weight,
                          target_entropy="auto" if o.target_entropy is None
                          else o.target_entropy).to(cfg.device)
 
