@@ -107,6 +107,8 @@ class ModelConfig:
     consistency_weight: float = 1.0
     consistency_trains_actor: bool = True
     score_last_frame: bool = False  # as measured (README, Results); the maze's design scores it
+    # the decoder also predicts x_{t+1} from the prior branch (README "Design decisions")
+    prior_predictive_weight: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -213,6 +215,9 @@ def parse_config(argv: list[str]) -> Config:
         cfg = dataclasses.replace(cfg, env=saved.env, model=saved.model)
     require(finite(cfg.model.prior_min_scale) and cfg.model.prior_min_scale > 0,
             "model.prior_min_scale", cfg.model.prior_min_scale, "a finite number > 0")
+    require(finite(cfg.model.prior_predictive_weight) and cfg.model.prior_predictive_weight >= 0,
+            "model.prior_predictive_weight", cfg.model.prior_predictive_weight,
+            "a finite number >= 0")
     return cfg
 
 
@@ -246,6 +251,7 @@ def make_agent(cfg: Config, obs_dim: int) -> HabitualAgent:
                           rl_latent=m.rl_latent, consistency_weight=m.consistency_weight,
                           score_last_next=m.score_last_frame,
                           consistency_trains_actor=m.consistency_trains_actor,
+                          prior_predictive_weight=m.prior_predictive_weight,
                           target_entropy=(o.target_entropy if o.target_entropy is not None
                                           else -2.0 * (1.0 - math.log(cfg.env.max_step))))
     agent.loss.rl_weight = o.rl_weight

@@ -70,6 +70,25 @@ def test_model_prior_min_scale_reaches_the_prior_and_is_validated():
         validate_config(parse_config(["preset=smoke", "model.prior_min_scale=0"]))
 
 
+def test_model_prior_predictive_weight_reaches_the_loss_and_is_validated():
+    from torchrl_aif.trainers.maze import (
+        ConfigError,
+        load_layout,
+        make_agent,
+        make_eval_env,
+        parse_config,
+        validate_config,
+    )
+
+    for overrides, expected in (([], 0.0), (["model.prior_predictive_weight=0.5"], 0.5)):
+        cfg = validate_config(parse_config(["preset=smoke", *overrides]))
+        env = make_eval_env(cfg, load_layout(cfg))
+        assert make_agent(cfg, env).loss.prior_predictive_weight == expected
+        env.close()
+    with pytest.raises(ConfigError, match=r"model\.prior_predictive_weight=-1\.0 is out of "):
+        validate_config(parse_config(["preset=smoke", "model.prior_predictive_weight=-1"]))
+
+
 def test_start_probs_reach_the_training_env_only():
     from torchrl_aif.envs import unwrap_maze
     from torchrl_aif.trainers.maze import (

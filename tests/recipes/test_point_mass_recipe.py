@@ -58,6 +58,18 @@ def test_model_prior_min_scale_reaches_the_prior_and_is_validated():
         recipe.parse_config(["model.prior_min_scale=-0.1"])
 
 
+def test_model_prior_predictive_weight_reaches_the_loss_and_is_validated():
+    import pytest
+
+    recipe = _recipe()
+    for overrides, expected in (([], 0.0), (["model.prior_predictive_weight=2"], 2.0)):
+        agent = recipe.make_agent(recipe.parse_config(overrides), obs_dim=4)
+        assert agent.loss.prior_predictive_weight == expected
+    with pytest.raises(recipe.ConfigError,
+                       match=r"model\.prior_predictive_weight=nan is out of range"):
+        recipe.parse_config(["model.prior_predictive_weight=nan"])
+
+
 def test_smoke_run_trains_plans_and_reports(tmp_path):
     run_dir = tmp_path / "pm"
     out = subprocess.run([sys.executable, str(ROOT / "recipes" / "point_mass_goal_directed.py"),
