@@ -106,19 +106,10 @@ def test_maze_candidate_frames_are_the_real_frames_of_each_move():
     assert not torch.equal(frames[1], still) and not torch.equal(frames[1], frames[2])
 
 
-def test_maze_probe_of_an_actor_that_ignores_z_follows_only_its_own_direction():
-    from torchrl_aif.envs import make_maze_env
-
-    env = make_maze_env()
-    torch.manual_seed(0)
-    wm = VariationalRNN.for_pixels(env.observation_spec["observation"].shape, z_dim=4,
-                                   hidden_size=16, embed_size=16, mlp_size=16)
-    actor = TanhGaussianActorHead(16, 2, action_high=2.0, hidden=(16,))
-    with torch.no_grad():  # always (-2, +2) tanh-squashed: north-west
-        actor.net[-1].weight.zero_()
-        actor.net[-1].bias.copy_(torch.tensor([-3.0, 3.0, 0.0, 0.0]))
+def test_maze_probe_of_an_actor_that_ignores_z_follows_only_its_own_direction(
+        north_west_maze_agent):
+    env, wm, actor = north_west_maze_agent
     out = maze_latent_agreement(wm, actor, env, num_samples=16, grid=3)
-    env.close()
     for prefix in ("", "prior_"):
         assert 0.0 <= out[prefix + "agree"] <= 1.0
         assert out[prefix + "regret"] >= 0.0

@@ -59,17 +59,8 @@ def test_mis_shaped_inputs_are_errors_naming_them(obs, dirs, message):
         z_steerability(wm, actor, obs, dirs)
 
 
-def test_maze_probe_reports_both_goals_of_the_paper_maze_by_name():
-    from torchrl_aif.envs import make_maze_env
-
-    env = make_maze_env()
-    torch.manual_seed(0)
-    wm = VariationalRNN.for_pixels(env.observation_spec["observation"].shape, z_dim=4,
-                                   hidden_size=16, embed_size=16, mlp_size=16)
-    actor = TanhGaussianActorHead(16, 2, action_high=2.0, hidden=(16,))
-    with torch.no_grad():  # always (-2, +2) tanh-squashed: north-west
-        actor.net[-1].bias.copy_(torch.tensor([-3.0, 3.0, 0.0, 0.0]))
+def test_maze_probe_reports_both_goals_of_the_paper_maze_by_name(north_west_maze_agent):
+    env, wm, actor = north_west_maze_agent
     out = maze_steerability(wm, actor, env, num_samples=32)
-    env.close()
     assert out["toward_north_west"] == 1.0 and out["toward_south_east"] == 0.0
     assert out["steerable"] == 0.0

@@ -50,9 +50,9 @@ def test_target_entropy_sets_the_temperature_target_and_defaults_to_minus_action
         env.close()
 
 
-def test_model_prior_min_scale_reaches_the_prior_and_is_validated():
+def _smoke_agent(*overrides):
+    """The smoke preset's agent with ``overrides``, after the recipe's validation."""
     from torchrl_aif.trainers.maze import (
-        ConfigError,
         load_layout,
         make_agent,
         make_eval_env,
@@ -60,33 +60,30 @@ def test_model_prior_min_scale_reaches_the_prior_and_is_validated():
         validate_config,
     )
 
+    cfg = validate_config(parse_config(["preset=smoke", *overrides]))
+    env = make_eval_env(cfg, load_layout(cfg))
+    agent = make_agent(cfg, env)
+    env.close()
+    return agent
+
+
+def test_model_prior_min_scale_reaches_the_prior_and_is_validated():
+    from torchrl_aif.trainers.maze import ConfigError
+
     for overrides, expected in (([], 0.01), (["model.prior_min_scale=0.1"], 0.1)):
-        cfg = validate_config(parse_config(["preset=smoke", *overrides]))
-        env = make_eval_env(cfg, load_layout(cfg))
-        model = make_agent(cfg, env).world_model
+        model = _smoke_agent(*overrides).world_model
         assert (model.prior.head.min_scale, model.posterior.head.min_scale) == (expected, 0.01)
-        env.close()
     with pytest.raises(ConfigError, match=r"model\.prior_min_scale=0\.0 is out of range"):
-        validate_config(parse_config(["preset=smoke", "model.prior_min_scale=0"]))
+        _smoke_agent("model.prior_min_scale=0")
 
 
 def test_model_prior_predictive_weight_reaches_the_loss_and_is_validated():
-    from torchrl_aif.trainers.maze import (
-        ConfigError,
-        load_layout,
-        make_agent,
-        make_eval_env,
-        parse_config,
-        validate_config,
-    )
+    from torchrl_aif.trainers.maze import ConfigError
 
     for overrides, expected in (([], 0.0), (["model.prior_predictive_weight=0.5"], 0.5)):
-        cfg = validate_config(parse_config(["preset=smoke", *overrides]))
-        env = make_eval_env(cfg, load_layout(cfg))
-        assert make_agent(cfg, env).loss.prior_predictive_weight == expected
-        env.close()
+        assert _smoke_agent(*overrides).loss.prior_predictive_weight == expected
     with pytest.raises(ConfigError, match=r"model\.prior_predictive_weight=-1\.0 is out of "):
-        validate_config(parse_config(["preset=smoke", "model.prior_predictive_weight=-1"]))
+        _smoke_agent("model.prior_predictive_weight=-1")
 
 
 def test_start_probs_reach_the_training_env_only():
