@@ -175,7 +175,7 @@ def test_prior_predictive_nll_scores_the_next_frame_from_the_prior_branch(rl_lat
     assert "loss_prior_nll" in agent.loss.out_keys
     wm = agent.world_model
     with torch.no_grad():  # x_{t+1} predicted from LSTM(mu_p(h_{t-1}), h_{t-1})
-        h = wm.prior_step(td_belief(agent, td, "belief_h"), td_belief(agent, td, "belief_c"),
+        h = wm.prior_step(_belief(agent, td, "belief_h"), _belief(agent, td, "belief_c"),
                           sample=False)[0]
         nll = -wm.decoder.log_prob(wm.decoder(h), td["next", "observation"])
     assert float(losses["loss_prior_nll"]) == pytest.approx(2.0 * float(nll.mean()), rel=1e-5)
@@ -191,7 +191,7 @@ def test_prior_predictive_nll_scores_the_next_frame_from_the_prior_branch(rl_lat
     assert all(p.grad is None for p in agent.actor.parameters())
 
 
-def td_belief(agent, td, key):
+def _belief(agent, td, key):
     """The filtered belief the joint loss writes into the batch."""
     batch = td.clone()
     agent.loss(batch)

@@ -184,7 +184,9 @@ class JointWorldModelSACLoss(LossModule):
       actor to do the habit whatever ``z`` is, the model's predictions are extrapolations that
       the actor need not execute. With the term the model predicts there what the habit does,
       and a plan must move ``z`` to where the prediction changes. Gradients reach the decoder,
-      the LSTM, the prior and, through ``h_{t-1}``, the posterior and the encoder.
+      the LSTM, the prior and, through ``h_{t-1}``, the posterior and the encoder. Measured
+      on the maze as a fix for plans the actor does not execute, it did not help (README,
+      "Design decisions"); an option, off by default.
 
     Tensordict keys (change them with :meth:`set_keys`; the free-energy loss follows):
     ``observation``, ``action``, ``reward`` and ``terminated`` (read under ``"next"``),
