@@ -87,10 +87,11 @@ def main(argv=None):
     cfg = PlannerConfig(iterations=args.iterations, lr=args.lr)
     for a in args.agents:
         path = Path(a)
-        if not path.exists():
-            parser.error(f"{path}: no such run directory or agent file")
         print(f"{a}: {args.iterations} iterations, lr {args.lr}, Eq. (6)", flush=True)
-        r = plan_agreement(path, cfg, args.seed)
+        try:
+            r = plan_agreement(path, cfg, args.seed)
+        except FileNotFoundError as err:  # load_agent_or_run's, naming the path
+            parser.error(str(err))
         for goal, v in r.items():
             if goal != "frames":
                 print(f"{path.stem} ({r['frames']} frames) {goal}: turned {v['turned']:.1f}  "
