@@ -47,6 +47,7 @@ from torchrl_aif.trainers.loop import (
 from torchrl_aif.trainers.maze import (
     Config,
     load_layout,
+    loss_schedules,
     make_agent,
     make_env,
     parse_config,
@@ -163,7 +164,8 @@ def run(cfg: Config, run_dir: Path) -> dict:
                 replay_keys=(*REPLAY_KEYS, "goal_index"),  # goal frames for goal_from_replay
                 evaluate=evaluate, eval_every=cfg.eval.every_frames, checkpoint=checkpoint,
                 checkpoint_every=cfg.checkpoint_every, logger=logger, counters=counters,
-                history=history, stop=stop, progress=cfg.progress)
+                history=history, stop=stop, progress=cfg.progress,
+                schedules=loss_schedules(cfg, agent))
             trainer.train()
         collector.shutdown()
         counters = trainer.counters

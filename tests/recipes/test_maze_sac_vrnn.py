@@ -86,6 +86,38 @@ def test_model_prior_predictive_weight_reaches_the_loss_and_is_validated():
         _smoke_agent("model.prior_predictive_weight=-1")
 
 
+def test_consistency_warmup_schedules_the_loss_weight_and_is_validated():
+    from torchrl_aif.trainers.maze import ConfigError, loss_schedules, parse_config
+
+    assert loss_schedules(parse_config(["preset=smoke"]), _smoke_agent()) == []
+    overrides = ["model.consistency_weight=10", "model.consistency_warmup_frames=40000",
+                 "model.consistency_warmup_weight=1"]
+    agent = _smoke_agent(*overrides)
+    (schedule,) = loss_schedules(parse_config(["preset=smoke", *overrides]), agent)
+    assert schedule.target is agent.loss and schedule.points == [(0, 1.0), (40000, 10.0)]
+    schedule(39_990)
+    assert agent.loss.consistency_weight == 1.0
+    schedule(40_020)
+    assert agent.loss.consistency_weight == 10.0
+    with pytest.raises(ConfigError, match=r"model\.consistency_warmup_frames=-1 is out of"):
+        _smoke_agent("model.consistency_warmup_frames=-1")
+    with pytest.raises(ConfigError, match=r"model\.consistency_warmup_weight=nan is out of"):
+        _smoke_agent("model.consistency_warmup_weight=nan")
+
+
+def test_the_recipe_switches_the_consistency_term_on_at_the_warmup_frames(tmp_path):
+    run_dir = tmp_path / "warmup"
+    out = _run("preset=smoke", "logger=csv", f"run_dir={run_dir}", "progress=false",
+               "model.rl_latent=hybrid", "model.consistency_weight=2",
+               "model.consistency_warmup_frames=180", "model.consistency_warmup_weight=0")
+    assert out.returncode == 0, out.stderr[-3000:]
+    evals = [json.loads(line) for line in (run_dir / "history.jsonl").read_text().splitlines()]
+    evals = {h["frames"]: h for h in evals if h["kind"] == "eval"}
+    # the evaluation at 150 frames follows updates at weight 0, the one at 300 at weight 2
+    assert "loss/free_energy" in evals[150] and "loss/loss_consistency" not in evals[150]
+    assert evals[300]["loss/loss_consistency"] > 0
+
+
 def test_start_probs_reach_the_training_env_only():
     from torchrl_aif.envs import unwrap_maze
     from torchrl_aif.trainers.maze import (

@@ -7,7 +7,7 @@ from torchrl.collectors import Collector
 from torchrl_aif.data import REPLAY_KEYS, make_sequence_replay_buffer
 from torchrl_aif.envs.point_mass import make_point_mass_env
 from torchrl_aif.modules import VariationalRNN
-from torchrl_aif.trainers import HabitualAgent, JointTrainer, JointUpdater
+from torchrl_aif.trainers import HabitualAgent, JointTrainer, JointUpdater, StepSchedule
 
 
 def _parts(total_frames=180, frames_per_batch=30, max_steps=20):
@@ -92,6 +92,52 @@ def test_bad_schedules_are_refused_by_name():
     with pytest.raises(ValueError, match="random_frames"):
         JointTrainer(collector, rb, updater, total_frames=30, random_frames=-1)
     collector.shutdown()
+
+
+def test_a_step_schedule_takes_the_value_of_the_last_point_at_or_below_the_frames():
+    class Loss:
+        consistency_weight = 0.0
+
+    loss = Loss()
+    schedule = StepSchedule(loss, "consistency_weight", [(0, 1.0), (90, 10.0), (150, 2.0)])
+    assert [schedule(f) for f in (0, 89, 90, 149, 150, 10_000)] == [1.0, 1.0, 10.0, 10.0, 2.0,
+                                                                     2.0]
+    assert loss.consistency_weight == 2.0 and schedule.value(60) == 1.0
+
+
+@pytest.mark.parametrize("points, match", [
+    ([], "one or more"), ([(0, 1.0, 2.0)], "one or more"), ([(10, 1.0)], "the first 0"),
+    ([(0, 1.0), (50, 2.0), (50, 3.0)], "strictly increasing"), ([(0, 1.0), (2.5, 2.0)],
+                                                                 "integers")])
+def test_a_step_schedule_refuses_bad_points(points, match):
+    class Loss:
+        consistency_weight = 0.0
+
+    with pytest.raises(ValueError, match=match):
+        StepSchedule(Loss(), "consistency_weight", points)
+    with pytest.raises(AttributeError, match="consistenc_weight"):
+        StepSchedule(Loss(), "consistenc_weight", [(0, 1.0)])
+
+
+def test_the_loop_applies_its_schedules_at_each_batch_start_before_the_updates():
+    agent, rb, updater, collector = _parts(total_frames=180)
+    seen = []
+    step = updater.step
+
+    def recording_step():  # the weight each update is taken with
+        seen.append(agent.loss.consistency_weight)
+        return step()
+
+    updater.step = recording_step
+    schedule = StepSchedule(agent.loss, "consistency_weight", [(0, 1.0), (100, 10.0)])
+    trainer = JointTrainer(collector, rb, updater, total_frames=180, random_frames=60,
+                           schedules=[schedule])
+    trainer.train()
+    collector.shutdown()
+    # batches start at 60, 90 (weight 1: the batch holding frame 100 starts below it),
+    # 120, 150 (weight 10); 10 updates each
+    assert seen == [1.0] * 20 + [10.0] * 20
+    assert "loss_consistency" in trainer.metrics
 
 
 def test_the_updater_puts_the_burn_in_on_the_buffer_so_sampling_is_rb_sample():

@@ -20,8 +20,55 @@ from tensordict import TensorDictBase
 from torchrl_aif.data import REPLAY_KEYS
 from torchrl_aif.evaluation import json_safe
 
-__all__ = ["JointTrainer", "close_logger", "log_scalars", "make_logger", "truncate_csv_logs",
-           "write_history"]
+__all__ = ["JointTrainer", "StepSchedule", "close_logger", "log_scalars", "make_logger",
+           "truncate_csv_logs", "write_history"]
+
+
+class StepSchedule:
+    """A piecewise-constant schedule of one attribute over training frames.
+
+    Called with a frame count, it sets ``getattr(target, attribute)`` to the value of the last
+    ``(frames, value)`` point at or below that count, and returns it. :class:`JointTrainer`
+    calls each of its ``schedules`` with the frame count at the start of every batch, before
+    the batch's updates, so a run resumed from a checkpoint at frame ``F`` takes the same values
+    as one that never stopped.
+
+    Args:
+        target: the object holding the attribute (for example a loss module).
+        attribute (str): the attribute's name; it must exist on ``target``.
+        points: ``(frames, value)`` pairs, frames integers >= 0 in increasing order, the first
+            at 0.
+
+    Examples:
+        >>> from types import SimpleNamespace
+        >>> loss = SimpleNamespace(consistency_weight=1.0)
+        >>> schedule = StepSchedule(loss, "consistency_weight", [(0, 1.0), (40_000, 10.0)])
+        >>> schedule(39_990), schedule(40_020), loss.consistency_weight
+        (1.0, 10.0, 10.0)
+    """
+
+    def __init__(self, target, attribute: str, points: Sequence[tuple[int, float]]):
+        if not hasattr(target, attribute):
+            raise AttributeError(f"{type(target).__name__} has no attribute {attribute!r} to "
+                                 "schedule")
+        points = [tuple(p) for p in points]
+        if not points or any(len(p) != 2 for p in points):
+            raise ValueError(f"points must be one or more (frames, value) pairs, got {points}")
+        frames = [f for f, _ in points]
+        if frames[0] != 0 or any(not isinstance(f, int) or f < 0 for f in frames) or any(
+                b <= a for a, b in zip(frames, frames[1:], strict=False)):
+            raise ValueError("the schedule's frames must be integers, the first 0, strictly "
+                             f"increasing; got {frames}")
+        self.target, self.attribute, self.points = target, attribute, points
+
+    def value(self, frames: int):
+        """The scheduled value at ``frames``."""
+        return [v for f, v in self.points if f <= frames][-1]
+
+    def __call__(self, frames: int):
+        value = self.value(frames)
+        setattr(self.target, self.attribute, value)
+        return value
 
 
 class JointTrainer:
@@ -34,7 +81,9 @@ class JointTrainer:
     2. **episode statistics**: one ``{"kind": "train", ...}`` record in :attr:`history` per
        finished episode (success = terminated, return, length, collisions), logged as
        ``train/*``;
-    3. **update**: ``batch_frames // update_every`` calls of ``updater.step()``
+    3. **update**: each of ``schedules`` (callables such as :class:`StepSchedule`) is called
+       with the frame count at the batch's start, then ``batch_frames // update_every`` calls
+       of ``updater.step()``
        (:class:`~torchrl_aif.trainers.JointUpdater`), once the batch lies past
        ``random_frames``; the last losses are logged as ``loss/*``;
     4. **evaluate**: each time the frame count crosses a multiple of ``eval_every``,
@@ -61,6 +110,8 @@ class JointTrainer:
             run's saved counters); history (list): the saved records.
         stop: an object whose ``requested`` is not ``None`` once the run should stop.
         progress (bool): a tqdm bar. window (int): training episodes in the bar's success.
+        schedules: callables of the frame count (:class:`StepSchedule`), called at the start
+            of every batch, before its updates.
 
     Examples:
         >>> from torchrl.collectors import Collector
@@ -90,7 +141,7 @@ class JointTrainer:
                  checkpoint: Callable[[JointTrainer], None] | None = None,
                  checkpoint_every: int | None = None, logger=None, counters: dict | None = None,
                  history: list | None = None, stop=None, progress: bool = False,
-                 window: int = 20):
+                 window: int = 20, schedules: Sequence[Callable[[int], object]] = ()):
         if (evaluate is None) != (eval_every is None):
             raise ValueError("evaluate and eval_every go together: give both or neither")
         for name, value in {"total_frames": total_frames, "update_every": update_every,
@@ -107,6 +158,7 @@ class JointTrainer:
         self.evaluate, self.eval_every = evaluate, eval_every
         self.checkpoint, self.checkpoint_every = checkpoint, checkpoint_every
         self.logger, self.stop, self.progress, self.window = logger, stop, progress, window
+        self.schedules = tuple(schedules)
         self.counters = {"frames": 0, "episodes": 0, "traj_offset": 0, "resumes": 0,
                          **(counters or {})}
         self.history = history if history is not None else []
@@ -133,6 +185,8 @@ class JointTrainer:
             self.counters["frames"] = frames = before + batch.numel()
             bar.update(batch.numel())
             self._episodes(batch, before)
+            for schedule in self.schedules:
+                schedule(before)
             if before >= self.random_frames:  # this batch is past the random phase
                 for _ in range(batch.numel() // self.update_every):
                     self.metrics = self.updater.step()

@@ -26,6 +26,7 @@ from typing import Literal
 from torchrl_aif.envs import MazeLayout, make_maze_env
 from torchrl_aif.modules import VariationalRNN, make_state_primer
 from torchrl_aif.trainers.agent import HabitualAgent
+from torchrl_aif.trainers.loop import StepSchedule
 from torchrl_aif.utils import CheckpointManager, apply_overrides, config_from_dict
 from torchrl_aif.utils.checkpoint import rng_state
 from torchrl_aif.utils.config import ConfigError, check_device, finite, require
@@ -52,6 +53,10 @@ class ModelConfig:
     # latent steering (README "Design decisions"); the defaults are the original method
     rl_latent: Literal["prior", "acting", "hybrid"] = "prior"  # RL state: prior z, acting z, both
     consistency_weight: float = 0.0  # actor on the posterior branch reproduces the taken action
+    # a warm-up: the consistency weight is consistency_warmup_weight for the first
+    # consistency_warmup_frames frames, consistency_weight from then on (0 frames: no warm-up)
+    consistency_warmup_frames: int = 0
+    consistency_warmup_weight: float = 0.0
     consistency_trains_actor: bool = True  # False: that term trains the latent side only
     score_last_frame: bool = False  # the free energy also scores each slice's last next frame
     # the decoder also predicts x_{t+1} from the habit's own latent (a prior sample), weight
@@ -218,6 +223,11 @@ def validate_config(cfg: Config) -> Config:
             "a finite number >= 0")
     require(finite(m.consistency_weight) and m.consistency_weight >= 0,
             "model.consistency_weight", m.consistency_weight, "a finite number >= 0")
+    require(m.consistency_warmup_frames >= 0, "model.consistency_warmup_frames",
+            m.consistency_warmup_frames, "an integer >= 0")
+    require(finite(m.consistency_warmup_weight) and m.consistency_warmup_weight >= 0,
+            "model.consistency_warmup_weight", m.consistency_warmup_weight,
+            "a finite number >= 0")
     require(finite(m.prior_min_scale) and m.prior_min_scale > 0, "model.prior_min_scale",
             m.prior_min_scale, "a finite number > 0")
     require(finite(m.prior_predictive_weight) and m.prior_predictive_weight >= 0,
@@ -265,6 +275,18 @@ def make_agent(cfg: Config, env) -> HabitualAgent:
                          prior_predictive_weight=m.prior_predictive_weight,
                          target_entropy="auto" if o.target_entropy is None
                          else o.target_entropy).to(cfg.device)
+
+
+def loss_schedules(cfg: Config, agent: HabitualAgent) -> list[StepSchedule]:
+    """The schedules :class:`~torchrl_aif.trainers.JointTrainer` applies to ``agent``'s loss:
+    the consistency weight's warm-up (``model.consistency_warmup_frames`` frames at
+    ``model.consistency_warmup_weight``, then ``model.consistency_weight``); none without."""
+    m = cfg.model
+    if m.consistency_warmup_frames == 0:
+        return []
+    return [StepSchedule(agent.loss, "consistency_weight",
+                         [(0, m.consistency_warmup_weight),
+                          (m.consistency_warmup_frames, m.consistency_weight)])]
 
 
 def run_layout(run_dir: Path, train_cfg) -> MazeLayout:
