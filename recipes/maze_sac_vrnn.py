@@ -39,6 +39,7 @@ from torchrl_aif.evaluation.steerability import maze_steerability
 from torchrl_aif.trainers import JointTrainer, JointUpdater
 from torchrl_aif.trainers.loop import (
     close_logger,
+    consistency_warmup,
     log_scalars,
     make_logger,
     truncate_csv_logs,
@@ -47,7 +48,6 @@ from torchrl_aif.trainers.loop import (
 from torchrl_aif.trainers.maze import (
     Config,
     load_layout,
-    loss_schedules,
     make_agent,
     make_env,
     parse_config,
@@ -165,7 +165,9 @@ def run(cfg: Config, run_dir: Path) -> dict:
                 evaluate=evaluate, eval_every=cfg.eval.every_frames, checkpoint=checkpoint,
                 checkpoint_every=cfg.checkpoint_every, logger=logger, counters=counters,
                 history=history, stop=stop, progress=cfg.progress,
-                schedules=loss_schedules(cfg, agent))
+                schedules=consistency_warmup(agent.loss, cfg.model.consistency_weight,
+                                             cfg.model.consistency_warmup_frames,
+                                             cfg.model.consistency_warmup_weight))
             trainer.train()
         collector.shutdown()
         counters = trainer.counters

@@ -74,6 +74,7 @@ from torchrl_aif.evaluation.plots import plot_trajectories
 from torchrl_aif.modules import VariationalRNN
 from torchrl_aif.planners import ActiveInferencePlanner
 from torchrl_aif.trainers import HabitualAgent, JointTrainer, JointUpdater
+from torchrl_aif.trainers.loop import consistency_warmup
 from torchrl_aif.utils import apply_overrides, config_from_dict
 from torchrl_aif.utils.config import ConfigError, config_to_dict, finite, require
 
@@ -105,6 +106,9 @@ class ModelConfig:
     # is the paper's method
     rl_latent: Literal["prior", "acting", "hybrid"] = "hybrid"
     consistency_weight: float = 1.0
+    # the weight is consistency_warmup_weight for the first consistency_warmup_frames frames
+    consistency_warmup_frames: int = 0
+    consistency_warmup_weight: float = 0.0
     consistency_trains_actor: bool = True
     score_last_frame: bool = False  # as measured (README, Results); the maze's design scores it
     # the decoder also predicts x_{t+1} from the prior branch (README "Design decisions")
@@ -215,6 +219,14 @@ def parse_config(argv: list[str]) -> Config:
         cfg = dataclasses.replace(cfg, env=saved.env, model=saved.model)
     require(finite(cfg.model.prior_min_scale) and cfg.model.prior_min_scale > 0,
             "model.prior_min_scale", cfg.model.prior_min_scale, "a finite number > 0")
+    m = cfg.model
+    require(finite(m.consistency_weight) and m.consistency_weight >= 0,
+            "model.consistency_weight", m.consistency_weight, "a finite number >= 0")
+    require(m.consistency_warmup_frames >= 0, "model.consistency_warmup_frames",
+            m.consistency_warmup_frames, "an integer >= 0")
+    require(finite(m.consistency_warmup_weight) and m.consistency_warmup_weight >= 0,
+            "model.consistency_warmup_weight", m.consistency_warmup_weight,
+            "a finite number >= 0")
     require(finite(cfg.model.prior_predictive_weight) and cfg.model.prior_predictive_weight >= 0,
             "model.prior_predictive_weight", cfg.model.prior_predictive_weight,
             "a finite number >= 0")
@@ -318,7 +330,10 @@ def train(cfg: Config, agent: HabitualAgent, history: list[dict]) -> dict:
     trainer = JointTrainer(collector, replay_buffer, updater, total_frames=c.total_frames,
                            random_frames=c.random_frames, update_every=c.update_every,
                            evaluate=evaluate, eval_every=cfg.eval.every_frames,
-                           history=history, progress=cfg.progress, window=50)
+                           history=history, progress=cfg.progress, window=50,
+                           schedules=consistency_warmup(agent.loss, cfg.model.consistency_weight,
+                                                        cfg.model.consistency_warmup_frames,
+                                                        cfg.model.consistency_warmup_weight))
     result = trainer.train()
     collector.shutdown()
     eval_env.close()

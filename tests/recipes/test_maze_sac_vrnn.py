@@ -87,13 +87,18 @@ def test_model_prior_predictive_weight_reaches_the_loss_and_is_validated():
 
 
 def test_consistency_warmup_schedules_the_loss_weight_and_is_validated():
-    from torchrl_aif.trainers.maze import ConfigError, loss_schedules, parse_config
+    from torchrl_aif.trainers.loop import consistency_warmup
+    from torchrl_aif.trainers.maze import ConfigError, parse_config
 
-    assert loss_schedules(parse_config(["preset=smoke"]), _smoke_agent()) == []
+    m = parse_config(["preset=smoke"]).model
+    assert (m.consistency_warmup_frames, m.consistency_warmup_weight) == (0, 0.0)
+    assert consistency_warmup(_smoke_agent().loss, 1.0, 0, 0.0) == []
     overrides = ["model.consistency_weight=10", "model.consistency_warmup_frames=40000",
                  "model.consistency_warmup_weight=1"]
     agent = _smoke_agent(*overrides)
-    (schedule,) = loss_schedules(parse_config(["preset=smoke", *overrides]), agent)
+    m = parse_config(["preset=smoke", *overrides]).model
+    (schedule,) = consistency_warmup(agent.loss, m.consistency_weight,
+                                     m.consistency_warmup_frames, m.consistency_warmup_weight)
     assert schedule.target is agent.loss and schedule.points == [(0, 1.0), (40000, 10.0)]
     schedule(39_990)
     assert agent.loss.consistency_weight == 1.0

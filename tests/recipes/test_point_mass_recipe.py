@@ -70,6 +70,20 @@ def test_model_prior_predictive_weight_reaches_the_loss_and_is_validated():
         recipe.parse_config(["model.prior_predictive_weight=nan"])
 
 
+def test_consistency_warmup_keys_are_parsed_and_validated():
+    import pytest
+
+    recipe = _recipe()
+    m = recipe.parse_config(["model.consistency_warmup_frames=5000",
+                             "model.consistency_warmup_weight=0.5"]).model
+    assert (m.consistency_weight, m.consistency_warmup_frames,
+            m.consistency_warmup_weight) == (1.0, 5000, 0.5)
+    for bad in ("model.consistency_warmup_frames=-5", "model.consistency_warmup_weight=-1",
+                "model.consistency_weight=inf"):
+        with pytest.raises(recipe.ConfigError, match=bad.split("=")[0].replace(".", r"\.")):
+            recipe.parse_config([bad])
+
+
 def test_smoke_run_trains_plans_and_reports(tmp_path):
     run_dir = tmp_path / "pm"
     out = subprocess.run([sys.executable, str(ROOT / "recipes" / "point_mass_goal_directed.py"),

@@ -20,8 +20,8 @@ from tensordict import TensorDictBase
 from torchrl_aif.data import REPLAY_KEYS
 from torchrl_aif.evaluation import json_safe
 
-__all__ = ["JointTrainer", "StepSchedule", "close_logger", "log_scalars", "make_logger",
-           "truncate_csv_logs", "write_history"]
+__all__ = ["JointTrainer", "StepSchedule", "close_logger", "consistency_warmup", "log_scalars",
+           "make_logger", "truncate_csv_logs", "write_history"]
 
 
 class StepSchedule:
@@ -69,6 +69,24 @@ class StepSchedule:
         value = self.value(frames)
         setattr(self.target, self.attribute, value)
         return value
+
+
+def consistency_warmup(loss, weight: float, warmup_frames: int,
+                       warmup_weight: float) -> list[StepSchedule]:
+    """The consistency weight's warm-up as :class:`JointTrainer` ``schedules``: ``loss``'s
+    ``consistency_weight`` is ``warmup_weight`` for the first ``warmup_frames`` frames and
+    ``weight`` from then on; no schedule (the loss keeps its weight) for ``warmup_frames=0``.
+    The recipes' ``model.consistency_warmup_frames`` / ``model.consistency_warmup_weight``.
+
+        >>> from types import SimpleNamespace
+        >>> loss = SimpleNamespace(consistency_weight=10.0)
+        >>> [s.points for s in consistency_warmup(loss, 10.0, 40_000, 1.0)]
+        [[(0, 1.0), (40000, 10.0)]]
+    """
+    if warmup_frames == 0:
+        return []
+    return [StepSchedule(loss, "consistency_weight", [(0, warmup_weight),
+                                                      (warmup_frames, weight)])]
 
 
 class JointTrainer:

@@ -26,7 +26,6 @@ from typing import Literal
 from torchrl_aif.envs import MazeLayout, make_maze_env
 from torchrl_aif.modules import VariationalRNN, make_state_primer
 from torchrl_aif.trainers.agent import HabitualAgent
-from torchrl_aif.trainers.loop import StepSchedule
 from torchrl_aif.utils import CheckpointManager, apply_overrides, config_from_dict
 from torchrl_aif.utils.checkpoint import rng_state
 from torchrl_aif.utils.config import ConfigError, check_device, finite, require
@@ -275,18 +274,6 @@ def make_agent(cfg: Config, env) -> HabitualAgent:
                          prior_predictive_weight=m.prior_predictive_weight,
                          target_entropy="auto" if o.target_entropy is None
                          else o.target_entropy).to(cfg.device)
-
-
-def loss_schedules(cfg: Config, agent: HabitualAgent) -> list[StepSchedule]:
-    """The schedules :class:`~torchrl_aif.trainers.JointTrainer` applies to ``agent``'s loss:
-    the consistency weight's warm-up (``model.consistency_warmup_frames`` frames at
-    ``model.consistency_warmup_weight``, then ``model.consistency_weight``); none without."""
-    m = cfg.model
-    if m.consistency_warmup_frames == 0:
-        return []
-    return [StepSchedule(agent.loss, "consistency_weight",
-                         [(0, m.consistency_warmup_weight),
-                          (m.consistency_warmup_frames, m.consistency_weight)])]
 
 
 def run_layout(run_dir: Path, train_cfg) -> MazeLayout:
