@@ -175,3 +175,70 @@ def test_the_fused_adam_step_matches_the_loop_one_and_survives_a_checkpoint():
     again = JointUpdater(agent, rb, fused=False)  # a run resumed with the loop step keeps it
     again.load_state_dict(state)
     assert again.fused is False and JointUpdater(agent, rb).fused is True
+
+
+@pytest.mark.parametrize("rl_latent, consistency_weight, prior_predictive, sample", [
+    ("prior", 0.0, 0.0, False), ("acting", 1.0, 1.0, True), ("hybrid", 0.0, 1.0, True),
+    ("hybrid", 10.0, 0.0, False)])
+def test_sharing_the_beliefs_steps_gives_the_same_losses_gradients_and_draws(
+        rl_latent, consistency_weight, prior_predictive, sample):
+    """``share_state_steps``: the beliefs' prior and the LSTM gates' recurrent half computed
+    once for every branch that steps from them, against the world model's modules called
+    for each; with sampling, the same seed gives the same draws."""
+    agent, rb = _setup()
+    loss = agent.loss
+    loss.rl_latent, loss.consistency_weight = rl_latent, consistency_weight
+    loss.prior_predictive_weight = prior_predictive
+    torch.manual_seed(3)
+    batch = rb.sample()
+    batch.set("z", torch.randn(*batch.shape, 4))
+    results = []
+    for share in (False, True):
+        loss.share_state_steps = share
+        loss.sample = sample
+        burn_in = BurnIn(agent.world_model, rb, sample=sample)
+        agent.zero_grad(set_to_none=True)
+        torch.manual_seed(5)
+        out = loss(burn_in(batch.clone()))
+        sum(v for k, v in out.items() if k.startswith("loss_")).backward()
+        results.append(({k: float(v) for k, v in out.items()},
+                        {n: p.grad.clone() for n, p in agent.named_parameters()
+                         if p.grad is not None}))
+    (old, old_grads), (new, new_grads) = results
+    assert old.keys() == new.keys()
+    assert ("loss_consistency" in new) == (consistency_weight > 0)
+    assert ("loss_prior_nll" in new) == (prior_predictive > 0)
+    for k in old:
+        assert new[k] == pytest.approx(old[k], rel=1e-5, abs=1e-5), k
+    assert old_grads.keys() == new_grads.keys()
+    for n in old_grads:
+        torch.testing.assert_close(new_grads[n], old_grads[n], rtol=1e-4, atol=1e-5)
+
+
+def test_steps_from_one_state_match_the_world_models_own_steps():
+    torch.manual_seed(0)
+    wm = VariationalRNN.for_pixels(z_dim=4, hidden_size=H, embed_size=32, mlp_size=32)
+    h, c, z, emb = torch.randn(6, H), torch.randn(6, H), torch.randn(6, 4), torch.randn(6, 32)
+    steps = wm.steps_from(h, c)
+    for got, want in zip(steps.rnn(z), wm.rnn(z, h, c), strict=True):
+        torch.testing.assert_close(got, want, rtol=1e-6, atol=1e-6)
+    torch.manual_seed(1)
+    got = steps.prior_step(sample=True)
+    torch.manual_seed(1)
+    want = wm.prior_step(h, c, sample=True)
+    for a, b in zip(got, want[:3], strict=True):
+        torch.testing.assert_close(a, b, rtol=1e-6, atol=1e-6)
+    torch.manual_seed(2)
+    got = steps.posterior_step(emb, sample=True)
+    torch.manual_seed(2)
+    want = wm.filter_step(h, c, emb, sample=True)
+    for a, b in zip(got, (want.h, want.c, want.z, want.posterior_loc,
+                                     want.posterior_scale), strict=True):
+        torch.testing.assert_close(a, b, rtol=1e-6, atol=1e-6)
+    # a part first computed without gradients is not kept for a later call with them
+    h = h.requires_grad_()
+    steps = wm.steps_from(h, c)
+    with torch.no_grad():
+        steps.rnn(z)
+    steps.rnn(z)[0].sum().backward()
+    assert h.grad is not None and h.grad.abs().sum() > 0

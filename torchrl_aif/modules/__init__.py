@@ -20,6 +20,7 @@ from torchrl_aif.modules.world_model import (
     LatentPrior,
     MLPEncoder,
     RecurrentStep,
+    StepsFrom,
     VariationalRNN,
     check_observation,
     gaussian_kl,
@@ -30,6 +31,6 @@ __all__ = [
     "ActingPolicy", "BernoulliDecoder", "CarryState", "ConvEncoder", "GaussianDecoder",
     "HabitualLatent", "LatentPosterior", "LatentPrior", "MLPEncoder", "MotorPolicy",
     "PosteriorFilter", "PriorLatent", "QValueHead", "RecurrentFeature", "RecurrentStep",
-    "TanhGaussianActorHead", "ValueHead", "VariationalRNN", "check_observation", "gaussian_kl",
-    "make_acting_policy", "make_state_primer", "observation_to_float", "ou_step",
+    "StepsFrom", "TanhGaussianActorHead", "ValueHead", "VariationalRNN", "check_observation",
+    "gaussian_kl", "make_acting_policy", "make_state_primer", "observation_to_float", "ou_step",
 ]

@@ -32,6 +32,7 @@ __all__ = [
     "LatentPrior",
     "MLPEncoder",
     "RecurrentStep",
+    "StepsFrom",
     "VariationalRNN",
     "check_observation",
     "gaussian_kl",
@@ -131,6 +132,67 @@ class RecurrentStep(nn.Module):
         h, c = self.cell(z.reshape(-1, z.shape[-1]), (h.reshape(-1, h.shape[-1]),
                                                       c.reshape(-1, c.shape[-1])))
         return h.reshape(*batch, -1), c.reshape(*batch, -1)
+
+
+class StepsFrom:
+    """One state ``(h, c)`` of a :class:`VariationalRNN` and the transitions taken from it.
+
+    ``prior()`` is ``p(. | h)``; ``rnn(z)`` is ``LSTM(z, (h, c))``; ``prior_step(sample)`` and
+    ``posterior_step(embedding, sample)`` draw ``z`` from the prior / the posterior (mean where
+    ``sample=False``) and step, returning ``(h', c', z)`` (the posterior step also its ``loc``
+    and ``scale``). With ``share=True`` the prior and, for the default ``nn.LSTMCell``, the
+    gates' recurrent half ``h W_hh^T + b_hh`` are computed once and reused, so three latents
+    stepped from the same state cost one ``[N, H] x [H, 4H]`` product instead of three, and
+    their gradients reach ``h`` and ``W_hh`` through one product in the backward pass. Parts
+    first computed while gradients are off are not kept (a later call with gradients must
+    not reuse a value without a graph). ``share=False``: the world model's modules, called
+    each time (what :meth:`VariationalRNN.prior_step` does).
+    """
+
+    def __init__(self, world_model: VariationalRNN, h: torch.Tensor, c: torch.Tensor,
+                 share: bool = True):
+        self.world_model, self.h, self.c = world_model, h, c
+        cell = getattr(world_model.rnn, "cell", None)
+        self.share = bool(share)
+        self._cell = (cell if share and type(world_model.rnn) is RecurrentStep
+                      and type(cell) is nn.LSTMCell and cell.bias else None)
+        self._prior = self._gates_h = None
+
+    def prior(self):
+        if not self.share:
+            return self.world_model.prior(self.h)
+        if self._prior is not None:
+            return self._prior
+        prior = self.world_model.prior(self.h)
+        if torch.is_grad_enabled():
+            self._prior = prior
+        return prior
+
+    def rnn(self, z: torch.Tensor):
+        cell = self._cell
+        if cell is None:
+            return self.world_model.rnn(z, self.h, self.c)
+        gates_h = self._gates_h
+        if gates_h is None:
+            gates_h = F.linear(self.h, cell.weight_hh, cell.bias_hh)
+            if torch.is_grad_enabled():
+                self._gates_h = gates_h
+        # nn.LSTMCell's gate order: input, forget, cell, output
+        i, f, g, o = (F.linear(z, cell.weight_ih, cell.bias_ih) + gates_h).chunk(4, -1)
+        c = torch.sigmoid(f) * self.c + torch.sigmoid(i) * torch.tanh(g)
+        return torch.sigmoid(o) * torch.tanh(c), c
+
+    def prior_step(self, sample: bool = True):
+        loc, scale = self.prior()
+        z = loc + scale * torch.randn_like(loc) if sample else loc
+        h, c = self.rnn(z)
+        return h, c, z
+
+    def posterior_step(self, embedding: torch.Tensor, sample: bool = True):
+        loc, scale = self.world_model.posterior(self.h, embedding)
+        z = loc + scale * torch.randn_like(loc) if sample else loc
+        h, c = self.rnn(z)
+        return h, c, z, loc, scale
 
 
 def _flatten_apply(fn, x: torch.Tensor, event_dims: int) -> torch.Tensor:
@@ -347,6 +409,15 @@ class VariationalRNN(nn.Module):
         z = loc + scale * torch.randn_like(loc) if sample else loc
         h_new, c_new = self.rnn(z, h, c)
         return h_new, c_new, z, loc, scale
+
+    def steps_from(self, h, c, share: bool = True) -> StepsFrom:
+        """Several one-step transitions from one state ``(h, c)``: the loss's RL, consistency
+        and next-belief branches all step from the filtered beliefs with different latents.
+        With ``share=True`` the state's own parts are computed once: the prior ``p(. | h)``
+        and, for the default ``nn.LSTMCell``, the recurrent half of the gates
+        ``h W_hh^T + b_hh``; the same values up to float rounding as :meth:`prior_step` /
+        :meth:`filter_step` (test). See :class:`StepsFrom`."""
+        return StepsFrom(self, h, c, share)
 
     # --- sequences ------------------------------------------------------------------------
     #: Compute the prior of a filtered sequence in one batched call after the recurrence

@@ -276,6 +276,13 @@ class JointWorldModelSACLoss(LossModule):
     #: with sampling it stopped the point-mass habit from learning (README, Performance).
     reuse_filter: bool = False
 
+    #: Compute the beliefs' own parts once for all the branches that step from them (the RL
+    #: state, the actor's prior-branch state, the consistency term's posterior step, the next
+    #: beliefs): their prior and the LSTM gates' recurrent half (``VariationalRNN.steps_from``).
+    #: The same losses and gradients up to float rounding (test), and the same random draws;
+    #: ``False``: the world model's prior, posterior and LSTM cell are called for each branch.
+    share_state_steps: bool = True
+
     def _next_beliefs(self, bh, bc, next_obs, mask):
         B, T = bh.shape[:2]
         rows, last = last_valid(mask, B, T, bh.device)
@@ -308,6 +315,9 @@ class JointWorldModelSACLoss(LossModule):
         out = self.free_energy(tensordict)
         bh, bc = tensordict.get(keys.belief_h), tensordict.get(keys.belief_c)
         wm = self.world_model
+        # every branch below steps from the beliefs (bh, bc): their prior and the LSTM gates'
+        # recurrent half are computed once (share_state_steps)
+        steps = wm.steps_from(bh, bc, share=self.share_state_steps)
         actor_feature = None
         if self.rl_latent in ("acting", "hybrid"):
             z = tensordict.get(keys.z, None)
@@ -315,11 +325,11 @@ class JointWorldModelSACLoss(LossModule):
                 raise KeyError(f"rl_latent={self.rl_latent!r} needs the acting latent "
                                f"{keys.z!r} in the replayed batch (keep it in the replay "
                                "keys)")
-            feature = wm.rnn(z, bh, bc)[0]
+            feature = steps.rnn(z)[0]
             if self.rl_latent == "hybrid":
-                actor_feature = self.rl_features(bh, bc)
+                actor_feature = steps.prior_step(self.sample)[0]
         else:
-            feature = self.rl_features(bh, bc)
+            feature = steps.prior_step(self.sample)[0]
         prior_state = actor_feature if self.rl_latent == "hybrid" else (
             feature if self.rl_latent == "prior" else None)
         mask = tensordict.get(keys.mask, None)
@@ -331,23 +341,22 @@ class JointWorldModelSACLoss(LossModule):
             next_emb = (tensordict.get(keys.next_embedding) if self.reuse_embeddings
                         else wm.encoder(next_obs))
         if self.consistency_weight > 0:
-            nxt = wm.filter_step(bh, bc, next_emb, sample=self.sample)  # z^q_t
+            nxt_h, nxt_c = steps.posterior_step(next_emb, self.sample)[:2]  # z^q_t
             if self.consistency_trains_actor:
-                mu, _ = self.sac.actor(nxt.h)
+                mu, _ = self.sac.actor(nxt_h)
             else:  # the actor's weights as constants: only the latent side learns here
                 fixed = {n: p.detach() for n, p in self.sac.actor.named_parameters()}
-                mu, _ = torch.func.functional_call(self.sac.actor, fixed, (nxt.h,))
+                mu, _ = torch.func.functional_call(self.sac.actor, fixed, (nxt_h,))
             high = self.sac.actor.action_high
             err = ((high * torch.tanh(mu) - action) / high).pow(2).sum(-1)
             consistency = self.consistency_weight * masked_mean(err, mask)
         with torch.no_grad():
             if self.consistency_weight > 0:
-                nh, nc = nxt.h.detach(), nxt.c.detach()
+                nh, nc = nxt_h.detach(), nxt_c.detach()
             elif self.reuse_filter:
                 nh, nc = self._next_beliefs(bh.detach(), bc.detach(), next_obs, mask)
             else:
-                nxt = wm.filter_step(bh, bc, next_emb.detach(), sample=self.sample)
-                nh, nc = nxt.h, nxt.c
+                nh, nc = steps.posterior_step(next_emb.detach(), self.sample)[:2]
             next_feature = self.rl_features(nh, nc)
         reward = tensordict.get(("next", keys.reward)).squeeze(-1)
         terminated = tensordict.get(("next", keys.terminated)).squeeze(-1)
@@ -361,7 +370,7 @@ class JointWorldModelSACLoss(LossModule):
             out.set("loss_consistency", consistency)
         if self.prior_predictive_weight > 0:
             if prior_state is None:  # "acting": no prior-branch state computed yet
-                prior_state = self.rl_features(bh, bc)
+                prior_state = steps.prior_step(self.sample)[0]
             nll = -wm.decoder.log_prob(wm.decoder(prior_state), next_obs)
             out.set("loss_prior_nll", self.prior_predictive_weight * masked_mean(nll, mask))
         return out
