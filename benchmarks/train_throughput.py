@@ -10,7 +10,9 @@ rounds (medians reported), so load on the machine affects both alike:
 - ``current``: the prior evaluated step by step in the filter, the burn-in computing the
   prior and KL it does not use, every next frame re-encoded and re-filtered for ``s_{t+1}``;
 - ``new``: the prior batched over the slice after the recurrence, the posterior recurrence as
-  one TorchScript loop, the burn-in without prior and KL and encoding only its prefixes' frames
+  one TorchScript loop with a hand-written backward pass (weight gradients formed once over
+  all steps), the loss branches that step from the same beliefs sharing their prior and LSTM
+  gates' recurrent half, the burn-in without prior and KL and encoding only its prefixes' frames
   (not the window's padding), each frame encoded once (the next frames' embeddings taken from
   the slice's own), the Adam step fused (the defaults); with ``--reuse-filter`` also
   ``s_{t+1}`` taken from the filtered slice (only each row's last next frame filtered), an
@@ -53,6 +55,8 @@ REUSE = False  # --reuse-filter: also take s_{t+1} from the filtered slice (off 
 def set_variant(updater: JointUpdater, fast: bool) -> None:
     updater.agent.world_model.batched_prior = fast
     updater.agent.world_model.fused_recurrence = fast
+    updater.agent.world_model.fused_backward = fast
+    updater.agent.loss.share_state_steps = fast
     updater.agent.loss.reuse_filter = fast and REUSE
     updater.agent.loss.reuse_embeddings = fast
     updater.burn_in.with_kl = not fast

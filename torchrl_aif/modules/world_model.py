@@ -21,7 +21,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from torchrl_aif.modules._fused import posterior_recurrence
+from torchrl_aif.modules._fused import posterior_recurrence, posterior_recurrence_manual
 
 __all__ = [
     "BernoulliDecoder",
@@ -432,6 +432,12 @@ class VariationalRNN(nn.Module):
     #: samples than the eager loop. ``False``: the eager loop.
     fused_recurrence: bool = True
 
+    #: With ``fused_recurrence``, and gradients on: the recurrence's backward pass by hand,
+    #: one TorchScript loop over the steps with each weight's gradient formed after it as one
+    #: product over all steps (``_fused.posterior_recurrence_manual``), instead of autograd
+    #: through the scripted forward. The same gradients up to float rounding (test).
+    fused_backward: bool = True
+
     def _fused_parts(self):
         net = getattr(getattr(self.posterior, "head", None), "net", None)
         cell = getattr(self.rnn, "cell", None)
@@ -482,7 +488,10 @@ class VariationalRNN(nn.Module):
             pre = F.linear(embeddings, w1[:, H:], b1)  # the embedding half, all steps at once
             noise = (torch.randn(B, T, self.z_dim, device=h.device, dtype=h.dtype) if sample
                      else torch.zeros(B, T, self.z_dim, device=h.device, dtype=h.dtype))
-            hs, cs, zs, post_loc, post_scale, prev = posterior_recurrence(
+            recurrence = (posterior_recurrence_manual
+                          if self.fused_backward and torch.is_grad_enabled()
+                          else posterior_recurrence)
+            hs, cs, zs, post_loc, post_scale, prev = recurrence(
                 h, c, pre, is_init, noise, w1[:, :H], w2, b2, cell.weight_ih, cell.weight_hh,
                 cell.bias_ih, cell.bias_hh, float(self.posterior.head.min_scale))
         else:
