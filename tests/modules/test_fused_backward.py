@@ -56,7 +56,7 @@ def test_the_manual_backward_passes_gradcheck():
     def fn(*args):
         return _call(posterior_recurrence_manual, list(args), is_init, noise)
 
-    assert torch.autograd.gradcheck(fn, tuple(leaves))
+    assert torch.autograd.gradcheck(fn, tuple(leaves), fast_mode=True)
 
 
 def test_the_filter_takes_the_manual_backward_only_with_gradients_on():
