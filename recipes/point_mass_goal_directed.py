@@ -74,9 +74,10 @@ from torchrl_aif.evaluation.plots import plot_trajectories
 from torchrl_aif.modules import VariationalRNN
 from torchrl_aif.planners import ActiveInferencePlanner
 from torchrl_aif.trainers import HabitualAgent, JointTrainer, JointUpdater
+from torchrl_aif.trainers.agent import check_model_weights
 from torchrl_aif.trainers.loop import consistency_warmup
 from torchrl_aif.utils import apply_overrides, config_from_dict
-from torchrl_aif.utils.config import ConfigError, config_to_dict, finite, require
+from torchrl_aif.utils.config import ConfigError, config_to_dict
 
 
 # --- configuration --------------------------------------------------------------------------
@@ -217,19 +218,7 @@ def parse_config(argv: list[str]) -> Config:
     if cfg.load:  # a loaded agent keeps its environment and model; the rest may change
         saved = config_from_dict(Config, json.loads((Path(cfg.load) / "config.json").read_text()))
         cfg = dataclasses.replace(cfg, env=saved.env, model=saved.model)
-    require(finite(cfg.model.prior_min_scale) and cfg.model.prior_min_scale > 0,
-            "model.prior_min_scale", cfg.model.prior_min_scale, "a finite number > 0")
-    m = cfg.model
-    require(finite(m.consistency_weight) and m.consistency_weight >= 0,
-            "model.consistency_weight", m.consistency_weight, "a finite number >= 0")
-    require(m.consistency_warmup_frames >= 0, "model.consistency_warmup_frames",
-            m.consistency_warmup_frames, "an integer >= 0")
-    require(finite(m.consistency_warmup_weight) and m.consistency_warmup_weight >= 0,
-            "model.consistency_warmup_weight", m.consistency_warmup_weight,
-            "a finite number >= 0")
-    require(finite(cfg.model.prior_predictive_weight) and cfg.model.prior_predictive_weight >= 0,
-            "model.prior_predictive_weight", cfg.model.prior_predictive_weight,
-            "a finite number >= 0")
+    check_model_weights(cfg.model)
     return cfg
 
 

@@ -21,6 +21,7 @@ from torchrl_aif.modules import (
     make_acting_policy,
 )
 from torchrl_aif.objectives import JointWorldModelSACLoss, SACv1Loss
+from torchrl_aif.utils.config import finite, require
 
 __all__ = ["HabitualAgent", "JointUpdater"]
 
@@ -169,3 +170,21 @@ def _find_burn_in(replay_buffer) -> BurnIn | None:
         if isinstance(fn, BurnIn):
             return fn
     return None
+
+
+def check_model_weights(model) -> None:
+    """Check the loss weights both recipes' ``model`` sections share (``consistency_weight``,
+    its warm-up, ``prior_min_scale``, ``prior_predictive_weight``): a
+    :class:`~torchrl_aif.utils.config.ConfigError` naming the key and its range otherwise."""
+    m = model
+    require(finite(m.consistency_weight) and m.consistency_weight >= 0,
+            "model.consistency_weight", m.consistency_weight, "a finite number >= 0")
+    require(m.consistency_warmup_frames >= 0, "model.consistency_warmup_frames",
+            m.consistency_warmup_frames, "an integer >= 0")
+    require(finite(m.consistency_warmup_weight) and m.consistency_warmup_weight >= 0,
+            "model.consistency_warmup_weight", m.consistency_warmup_weight,
+            "a finite number >= 0")
+    require(finite(m.prior_min_scale) and m.prior_min_scale > 0, "model.prior_min_scale",
+            m.prior_min_scale, "a finite number > 0")
+    require(finite(m.prior_predictive_weight) and m.prior_predictive_weight >= 0,
+            "model.prior_predictive_weight", m.prior_predictive_weight, "a finite number >= 0")

@@ -25,7 +25,7 @@ from typing import Literal
 
 from torchrl_aif.envs import MazeLayout, make_maze_env
 from torchrl_aif.modules import VariationalRNN, make_state_primer
-from torchrl_aif.trainers.agent import HabitualAgent
+from torchrl_aif.trainers.agent import HabitualAgent, check_model_weights
 from torchrl_aif.utils import CheckpointManager, apply_overrides, config_from_dict
 from torchrl_aif.utils.checkpoint import rng_state
 from torchrl_aif.utils.config import ConfigError, check_device, finite, require
@@ -220,17 +220,7 @@ def validate_config(cfg: Config) -> Config:
             "a number in [0, 1 - collector.goal_start_prob]")
     require(finite(m.kl_weight) and m.kl_weight >= 0, "model.kl_weight", m.kl_weight,
             "a finite number >= 0")
-    require(finite(m.consistency_weight) and m.consistency_weight >= 0,
-            "model.consistency_weight", m.consistency_weight, "a finite number >= 0")
-    require(m.consistency_warmup_frames >= 0, "model.consistency_warmup_frames",
-            m.consistency_warmup_frames, "an integer >= 0")
-    require(finite(m.consistency_warmup_weight) and m.consistency_warmup_weight >= 0,
-            "model.consistency_warmup_weight", m.consistency_warmup_weight,
-            "a finite number >= 0")
-    require(finite(m.prior_min_scale) and m.prior_min_scale > 0, "model.prior_min_scale",
-            m.prior_min_scale, "a finite number > 0")
-    require(finite(m.prior_predictive_weight) and m.prior_predictive_weight >= 0,
-            "model.prior_predictive_weight", m.prior_predictive_weight, "a finite number >= 0")
+    check_model_weights(m)
     check_device("device", cfg.device)
     return cfg
 
