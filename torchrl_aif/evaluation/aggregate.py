@@ -127,18 +127,32 @@ def load_curve(run_dir: str | Path, metric: str = "success_rate") -> list[tuple[
             and r.get(metric) is not None and np.isfinite(r[metric])]
 
 
-def aggregate_runs(run_dirs: Iterable[str | Path], goal_directed: str = "goal_directed") -> dict:
+def aggregate_runs(run_dirs: Iterable[str | Path], goal_directed: str = "goal_directed",
+                   group: str | None = None) -> dict:
     """Rows of every run and, per group (setting without the seed), statistics over seeds of
     every numeric metric: ``n``, ``mean``, ``sem``, ``median``, ``q25``, ``q75``, ``min``,
-    ``max``. Only finished runs enter the statistics."""
+    ``max``. Only finished runs enter the statistics.
+
+    ``group``: put every run in one group of that name, whatever its config (runs of one
+    design whose configs differ in how they were run, e.g. a weight switched by hand on
+    ``resume=`` against the same switch scheduled in one command); its ``setting`` then holds
+    only the keys all the runs share."""
     rows = [load_run_row(r, goal_directed) for r in run_dirs]
+    if group is not None:
+        if not group:
+            raise ValueError("group must be a non-empty name")
+        settings = [json.loads(r["group"]) for r in rows]
+        shared = {k: v for k, v in (settings[0].items() if settings else ())
+                  if all(k in s and s[k] == v for s in settings)}
+        for r in rows:
+            r["group"] = json.dumps(shared, sort_keys=True)
     groups: dict[str, dict] = {}
     for i, key in enumerate(dict.fromkeys(r["group"] for r in rows)):
         members = [r for r in rows if r["group"] == key]
         finished = [r for r in members if r["status"] == "finished"]
         metrics = sorted({k for r in finished for k, v in r.items() if "/" in k
                           and isinstance(v, (int, float)) and not isinstance(v, bool)})
-        groups[f"group{i}"] = {
+        groups[group or f"group{i}"] = {
             "setting": json.loads(key), "runs": [r["run"] for r in members],
             "seeds": [r["seed"] for r in finished],
             "metrics": {m: _stats([r.get(m) for r in finished]) for m in metrics},
