@@ -46,8 +46,9 @@ def test_runs_whose_configs_differ_are_one_group_only_when_named(tmp_path):
     assert "model.consistency_weight" not in group["setting"]
     assert all(r["group"] == "warm-up design" for r in named["runs"])
 
-    with pytest.raises(ValueError, match="non-empty"):
-        aggregate_runs(runs, group="")
+    for blank in ("", "  "):
+        with pytest.raises(ValueError, match="non-empty"):
+            aggregate_runs(runs, group=blank)
 
 
 def test_plot_learning_curves_draws_one_band_for_runs_of_different_configs(tmp_path):

@@ -139,8 +139,8 @@ def aggregate_runs(run_dirs: Iterable[str | Path], goal_directed: str = "goal_di
     only the keys all the runs share."""
     rows = [load_run_row(r, goal_directed) for r in run_dirs]
     if group is not None:
-        if not group:
-            raise ValueError("group must be a non-empty name")
+        if not group.strip():
+            raise ValueError(f"group must be a non-empty name, got {group!r}")
         settings = [json.loads(r["group"]) for r in rows]
         shared = {k: v for k, v in (settings[0].items() if settings else ())
                   if all(k in s and s[k] == v for s in settings)}
