@@ -97,6 +97,10 @@ def run(cfg: Config, run_dir: Path) -> dict:
     eval_env = make_env(cfg, cfg.eval.seed, layout)
     agent = make_agent(cfg, eval_env)  # world model + SAC heads, sized from the env's specs
     policy = agent.policy()  # the habitual acting policy (five TensorDictModules)
+    # the training collector's: the same modules, with exploration in the latent if asked
+    train_policy = (agent.policy(latent_explore_prob=cfg.collector.latent_explore_prob,
+                                 latent_explore_steps=cfg.collector.latent_explore_steps)
+                    if cfg.collector.latent_explore_prob > 0 else policy)
     eval_env.append_transform(policy.make_tensordict_primer())
     if not cfg.resume:
         layout.to_json(run_dir / "layout.json")
@@ -153,7 +157,7 @@ def run(cfg: Config, run_dir: Path) -> dict:
         collector = Collector(
             functools.partial(make_env, cfg, cfg.seed + 1000 * counters["resumes"], layout,
                               train=True),
-            policy,
+            train_policy,
             frames_per_batch=c.frames_per_batch, total_frames=remaining,
             policy_device=cfg.device, storing_device="cpu", env_device="cpu",
             auto_register_policy_transforms=True)  # appends the policy's primer

@@ -116,3 +116,55 @@ def test_the_goal_directed_policy_runs_no_discarded_posterior_or_prior_step():
             outs.append(p(td.clone()))
     for key in ("action", "z", ("next", "h")):
         torch.testing.assert_close(outs[0][key], outs[1][key])
+
+
+def _explore_collect(prob, steps, frames=18, exploration=ExplorationType.RANDOM):
+    torch.manual_seed(0)
+    wm = VariationalRNN.for_pixels(z_dim=4, hidden_size=HIDDEN, embed_size=16, mlp_size=16)
+    policy = make_acting_policy(wm, TanhGaussianActorHead(HIDDEN, 2, 2.0, hidden=(16,)),
+                                latent_explore_prob=prob, latent_explore_steps=steps)
+    collector = Collector(functools.partial(make_maze_env, layout=dataclasses.replace(
+        MazeLayout.paper(), max_steps=6)), policy, frames_per_batch=frames, total_frames=frames,
+        exploration_type=exploration, auto_register_policy_transforms=True)
+    collector.set_seed(0)
+    batch = next(iter(collector))
+    collector.shutdown()
+    return wm, batch
+
+
+def test_latent_exploration_holds_one_box_latent_for_the_first_steps_of_each_episode():
+    wm, batch = _explore_collect(prob=1.0, steps=3)  # three episodes of 6 steps
+    z, prior_loc = batch["z"], batch["prior_loc"]
+    for start in (0, 6, 12):
+        held = z[start]
+        assert held.abs().max() <= 1
+        for t in (1, 2):  # the same latent for the episode's first 3 steps
+            assert torch.equal(z[start + t], held)
+        assert not torch.equal(z[start + 3], held)  # then the habit's own latent again
+    assert not torch.equal(z[0], z[6])  # a fresh latent per episode
+    # after the held steps z is a sample of the habit's prior, not the box latent
+    gap = (z[3] - prior_loc[3]).abs() / batch["prior_scale"][3]
+    assert gap.max() < 6
+    assert batch["latent_explore"].shape == (18, 5)
+
+
+def test_latent_exploration_off_and_in_deterministic_mode_leaves_the_habit_latent():
+    _, batch = _explore_collect(prob=0.0, steps=3)
+    gap = (batch["z"] - batch["prior_loc"]).abs() / batch["prior_scale"]
+    assert gap.max() < 6 and "latent_explore" not in batch.keys()  # no module, no carried key
+    _, batch = _explore_collect(prob=1.0, steps=3, exploration=ExplorationType.DETERMINISTIC)
+    torch.testing.assert_close(batch["z"], batch["prior_loc"])
+
+
+def test_latent_exploration_rejects_bad_settings():
+    import pytest
+
+    from torchrl_aif.modules import LatentExploration
+    with pytest.raises(ValueError, match="prob must be in"):
+        LatentExploration(4, 1.5)
+    with pytest.raises(ValueError, match="steps must be an integer"):
+        LatentExploration(4, 0.5, steps=0)
+    wm = VariationalRNN.for_vectors(3, z_dim=4, hidden_size=HIDDEN)
+    with pytest.raises(ValueError, match="habitual training policy"):
+        make_acting_policy(wm, TanhGaussianActorHead(HIDDEN, 2, 2.0), planner=object(),
+                           latent_explore_prob=0.5)

@@ -149,6 +149,23 @@ def test_start_probs_reach_the_training_env_only():
                                       "collector.arena_start_prob=0.6"]))
 
 
+def test_latent_exploration_trains_end_to_end_and_bad_values_name_the_key(tmp_path):
+    from torchrl_aif.trainers.maze import ConfigError, parse_config, validate_config
+
+    for arg, key in (("collector.latent_explore_prob=1.5", "collector.latent_explore_prob"),
+                     ("collector.latent_explore_steps=0", "collector.latent_explore_steps")):
+        with pytest.raises(ConfigError, match=key.replace(".", r"\.")):
+            validate_config(parse_config(["preset=smoke", arg]))
+    run_dir = tmp_path / "explore"
+    out = _run("preset=smoke", "logger=csv", f"run_dir={run_dir}", "progress=false",
+               "collector.latent_explore_prob=1", "collector.latent_explore_steps=4")
+    assert out.returncode == 0, out.stderr[-3000:]
+    config = json.loads((run_dir / "config.json").read_text())
+    assert (config["collector"]["latent_explore_prob"],
+            config["collector"]["latent_explore_steps"]) == (1.0, 4)
+    assert json.loads((run_dir / "evaluation.json").read_text())["frames"] == 300
+
+
 def test_smoke_preset_runs_end_to_end_and_writes_its_outputs(tmp_path):
     run_dir = tmp_path / "smoke"
     out = _run("preset=smoke", "logger=csv", f"run_dir={run_dir}", "progress=false")

@@ -4,6 +4,7 @@ from torchrl_aif.modules.policy import (
     ActingPolicy,
     CarryState,
     HabitualLatent,
+    LatentExploration,
     MotorPolicy,
     PosteriorFilter,
     PriorLatent,
@@ -29,8 +30,9 @@ from torchrl_aif.modules.world_model import (
 
 __all__ = [
     "ActingPolicy", "BernoulliDecoder", "CarryState", "ConvEncoder", "GaussianDecoder",
-    "HabitualLatent", "LatentPosterior", "LatentPrior", "MLPEncoder", "MotorPolicy",
-    "PosteriorFilter", "PriorLatent", "QValueHead", "RecurrentFeature", "RecurrentStep",
-    "StepsFrom", "TanhGaussianActorHead", "ValueHead", "VariationalRNN", "check_observation",
-    "gaussian_kl", "make_acting_policy", "make_state_primer", "observation_to_float", "ou_step",
+    "HabitualLatent", "LatentExploration", "LatentPosterior", "LatentPrior", "MLPEncoder",
+    "MotorPolicy", "PosteriorFilter", "PriorLatent", "QValueHead", "RecurrentFeature",
+    "RecurrentStep", "StepsFrom", "TanhGaussianActorHead", "ValueHead", "VariationalRNN",
+    "check_observation", "gaussian_kl", "make_acting_policy", "make_state_primer",
+    "observation_to_float", "ou_step",
 ]

@@ -9,6 +9,8 @@ One policy call at step ``t`` with ``x_t`` just observed and the carried state `
    either in the policy (``make_acting_policy(..., planner=)``) or in the env
    (:class:`~torchrl_aif.planners.ActiveInferenceTransform`, which marks its rows
    ``"planned"``; :class:`HabitualLatent` then skips steps 1-2 there);
+   (training only, optional) :class:`LatentExploration` — in a share of the episodes, ``z_t``
+   replaced for their first steps by a latent drawn once from the planner's box;
 4. :class:`RecurrentFeature` — ``h_t = LSTM(z_t, h_{t-1})``, the RL state; then
    :class:`MotorPolicy` — ``a_t ~ pi(h_t)`` with temporally correlated noise;
 5. :class:`CarryState` — write ``h_{t-1}`` as ``("next", "h")``, ``("next", "c")``.
@@ -31,6 +33,7 @@ from torchrl_aif.modules.world_model import VariationalRNN
 __all__ = [
     "CarryState",
     "HabitualLatent",
+    "LatentExploration",
     "MotorPolicy",
     "PosteriorFilter",
     "PriorLatent",
@@ -124,6 +127,57 @@ class HabitualLatent(TensorDictModuleBase):
         return tensordict
 
 
+class _LatentExploration(nn.Module):
+    def __init__(self, z_dim: int, prob: float, steps: int):
+        super().__init__()
+        self.z_dim, self.prob, self.steps = z_dim, prob, steps
+
+    def forward(self, z, held, is_init):
+        if _deterministic():
+            return z, held
+        held = held.clone()
+        start = is_init.reshape(*z.shape[:-1], 1).to(torch.bool)
+        if start.any():  # a new episode: explore with probability prob, from a fresh latent
+            explore = torch.rand(*z.shape[:-1], 1, device=z.device) < self.prob
+            fresh = torch.rand(*z.shape, device=z.device, dtype=z.dtype) * 2 - 1
+            left = torch.full_like(held[..., -1:], float(self.steps)) * explore
+            held = torch.where(start, torch.cat([fresh, left], -1), held)
+        left = held[..., -1:]
+        active = left > 0
+        z = torch.where(active, held[..., :-1], z)
+        held = torch.cat([held[..., :-1], (left - 1).clamp_min(0)], -1)
+        return z, held
+
+
+class LatentExploration(TensorDictModule):
+    """Exploration in the latent (training only): at each episode start, with probability
+    ``prob``, a latent ``z`` is drawn uniformly from the planner's box ``[-1, 1]^z`` and
+    replaces the habit's ``z_t`` for the episode's first ``steps`` steps; the other episodes
+    act on the habit's own latent.
+
+    A habit whose prior has settled on one first goal never again produces the moves toward the
+    other from the start, so the actor's answer to a latent that asks for them is not trained
+    any more (README, Results). A held box latent acts through the unchanged actor, so the
+    replayed frames keep showing how such latents move the robot; the stored ``z`` is the
+    one that was used (the hybrid Q loss and the consistency term read it). The goal stays
+    hidden: the draw does not depend on it. The held latent and its steps left are carried
+    under ``state_key`` (``[z_dim + 1]``, zeros at reset; :func:`make_acting_policy` adds it to
+    the primer). Deterministic exploration mode (evaluation) leaves ``z`` unchanged.
+    """
+
+    def __init__(self, z_dim: int, prob: float, steps: int = 8, z_key="z",
+                 state_key="latent_explore", is_init_key="is_init"):
+        if not (0.0 <= prob <= 1.0):
+            raise ValueError(f"prob must be in [0, 1], got {prob!r}")
+        if not (isinstance(steps, int) and steps >= 1):
+            raise ValueError(f"steps must be an integer >= 1, got {steps!r}")
+        super().__init__(_LatentExploration(z_dim, float(prob), steps),
+                         in_keys=[z_key, state_key, is_init_key],
+                         out_keys=[z_key, ("next", state_key)])
+        self.state_key = state_key
+        self.z_dim = z_dim
+
+
 class _RecurrentFeature(nn.Module):
     def __init__(self, world_model):
         super().__init__()
@@ -189,10 +243,13 @@ class CarryState(TensorDictModuleBase):
 
 
 def make_state_primer(hidden_size: int, action_dim: int, state_keys=("h", "c"),
-                      noise_key="motor_noise") -> TensorDictPrimer:
-    """Primer for the carried keys (zeros at reset), to append to the env with ``InitTracker``."""
+                      noise_key="motor_noise", extra=None) -> TensorDictPrimer:
+    """Primer for the carried keys (zeros at reset), to append to the env with ``InitTracker``.
+    ``extra``: more carried keys, ``{key: size}``."""
     specs = {k: Unbounded(shape=(hidden_size,)) for k in state_keys}
     specs[noise_key] = Unbounded(shape=(action_dim,))
+    for key, size in (extra or {}).items():
+        specs[key] = Unbounded(shape=(size,))
     # expand_specs: the primer also fits a batched env (SerialEnv/ParallelEnv) it is appended to
     return TensorDictPrimer(specs, default_value=0.0, expand_specs=True)
 
@@ -203,7 +260,8 @@ class ActingPolicy(TensorDictSequential):
     def __init__(self, *modules, hidden_size: int, action_dim: int, state_keys=("h", "c"),
                  noise_key="motor_noise"):
         super().__init__(*modules)
-        self._primer_args = (hidden_size, action_dim, tuple(state_keys), noise_key)
+        extra = {m.state_key: m.z_dim + 1 for m in modules if isinstance(m, LatentExploration)}
+        self._primer_args = (hidden_size, action_dim, tuple(state_keys), noise_key, extra)
 
     def make_tensordict_primer(self) -> TensorDictPrimer:
         return make_state_primer(*self._primer_args)
@@ -211,9 +269,12 @@ class ActingPolicy(TensorDictSequential):
 
 def make_acting_policy(world_model: VariationalRNN, actor: TanhGaussianActorHead,
                        planner: TensorDictModuleBase | None = None, theta: float = 0.3,
-                       observation_key: str = "observation") -> ActingPolicy:
+                       observation_key: str = "observation", latent_explore_prob: float = 0.0,
+                       latent_explore_steps: int = 8) -> ActingPolicy:
     """The habitual policy (``planner=None``) or the goal-directed one: the planner, which
     computes the refreshed belief and ``z_t`` itself, in place of steps 1-2.
+    ``latent_explore_prob > 0`` (a training policy, habitual only): :class:`LatentExploration`
+    after step 2.
 
     Examples:
         >>> from tensordict import TensorDict
@@ -229,7 +290,13 @@ def make_acting_policy(world_model: VariationalRNN, actor: TanhGaussianActorHead
         modules = [HabitualLatent(PosteriorFilter(world_model, observation_key),
                                   PriorLatent(world_model))]
     else:  # the planner writes both the belief and z: it replaces steps 1 and 2
+        if latent_explore_prob > 0:
+            raise ValueError("latent exploration is for the habitual training policy; a "
+                             "planner was given")
         modules = [planner]
+    if latent_explore_prob > 0:
+        modules.append(LatentExploration(world_model.z_dim, latent_explore_prob,
+                                         latent_explore_steps))
     modules += [RecurrentFeature(world_model), MotorPolicy(actor, theta), CarryState()]
     return ActingPolicy(*modules, hidden_size=world_model.hidden_size,
                         action_dim=actor.action_dim)

@@ -66,9 +66,14 @@ class HabitualAgent(nn.Module):
                                            prior_predictive_weight=prior_predictive_weight)
         self.ou_theta = ou_theta
 
-    def policy(self, planner=None):
-        """The acting policy (habitual, or goal-directed with a planner in slot 3)."""
-        return make_acting_policy(self.world_model, self.actor, planner, self.ou_theta)
+    def policy(self, planner=None, latent_explore_prob: float = 0.0,
+               latent_explore_steps: int = 8):
+        """The acting policy (habitual, or goal-directed with a planner in slot 3);
+        ``latent_explore_prob > 0``: the habitual training policy with
+        :class:`~torchrl_aif.modules.LatentExploration`."""
+        return make_acting_policy(self.world_model, self.actor, planner, self.ou_theta,
+                                  latent_explore_prob=latent_explore_prob,
+                                  latent_explore_steps=latent_explore_steps)
 
     def model_parameters(self):
         """Every parameter the joint Adam step updates (all but the temperature)."""

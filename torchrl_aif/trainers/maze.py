@@ -89,6 +89,11 @@ class CollectorConfig:
     # training episodes starting anywhere in the arena outside the goal areas (exploring
     # starts; not the paper's start distribution either)
     arena_start_prob: float = 0.0
+    # exploration in the latent: in this share of the training episodes the habit's z is
+    # replaced for the first latent_explore_steps steps by one latent drawn from the
+    # planner's box [-1, 1]^z (modules.LatentExploration; README "Design decisions")
+    latent_explore_prob: float = 0.0
+    latent_explore_steps: int = 8
 
 
 @dataclass(frozen=True)
@@ -215,6 +220,10 @@ def validate_config(cfg: Config) -> Config:
             "0 < theta <= 1")
     require(finite(c.goal_start_prob) and 0 <= c.goal_start_prob <= 1,
             "collector.goal_start_prob", c.goal_start_prob, "a number in [0, 1]")
+    require(finite(c.latent_explore_prob) and 0 <= c.latent_explore_prob <= 1,
+            "collector.latent_explore_prob", c.latent_explore_prob, "a number in [0, 1]")
+    require(isinstance(c.latent_explore_steps, int) and c.latent_explore_steps >= 1,
+            "collector.latent_explore_steps", c.latent_explore_steps, "an integer >= 1")
     require(finite(c.arena_start_prob) and 0 <= c.arena_start_prob <= 1
             - c.goal_start_prob, "collector.arena_start_prob", c.arena_start_prob,
             "a number in [0, 1 - collector.goal_start_prob]")
