@@ -42,6 +42,7 @@ from torchrl_aif.trainers.loop import (
     consistency_warmup,
     log_scalars,
     make_logger,
+    prior_floor_warmup,
     truncate_csv_logs,
     write_history,
 )
@@ -51,6 +52,7 @@ from torchrl_aif.trainers.maze import (
     make_agent,
     make_env,
     parse_config,
+    prior_floor_at,
     save_checkpoint,
     validate_config,
 )
@@ -138,6 +140,8 @@ def run(cfg: Config, run_dir: Path) -> dict:
         dropped = truncate_csv_logs(run_dir / "logs", counters["frames"])
         if dropped:
             print(f"dropped {dropped} csv log rows past frame {counters['frames']}")
+    # the prior's floor where the run stands on its warm-up (the loop keeps it from here on)
+    agent.world_model.prior.head.min_scale = prior_floor_at(cfg.model, counters["frames"])
     write_history(run_dir, history)
 
     # --- collection, the joint update, evaluation, checkpoints: the training loop -------------
@@ -171,7 +175,10 @@ def run(cfg: Config, run_dir: Path) -> dict:
                 history=history, stop=stop, progress=cfg.progress,
                 schedules=consistency_warmup(agent.loss, cfg.model.consistency_weight,
                                              cfg.model.consistency_warmup_frames,
-                                             cfg.model.consistency_warmup_weight))
+                                             cfg.model.consistency_warmup_weight)
+                + prior_floor_warmup(agent.world_model, cfg.model.prior_min_scale,
+                                     cfg.model.prior_min_scale_warmup_frames,
+                                     cfg.model.prior_min_scale_warmup))
             trainer.train()
         collector.shutdown()
         counters = trainer.counters

@@ -149,7 +149,8 @@ def test_start_probs_reach_the_training_env_only():
                                       "collector.arena_start_prob=0.6"]))
 
 
-def test_latent_exploration_trains_end_to_end_and_bad_values_name_the_key(tmp_path):
+def test_latent_exploration_and_floor_warmup_train_end_to_end_and_bad_values_name_the_key(
+        tmp_path):
     from torchrl_aif.trainers.maze import ConfigError, parse_config, validate_config
 
     for arg, key in (("collector.latent_explore_prob=1.5", "collector.latent_explore_prob"),
@@ -157,13 +158,24 @@ def test_latent_exploration_trains_end_to_end_and_bad_values_name_the_key(tmp_pa
         with pytest.raises(ConfigError, match=key.replace(".", r"\.")):
             validate_config(parse_config(["preset=smoke", arg]))
     run_dir = tmp_path / "explore"
+    # with the prior floor's warm-up too, longer than the run: the run ends on the warm-up floor
     out = _run("preset=smoke", "logger=csv", f"run_dir={run_dir}", "progress=false",
-               "collector.latent_explore_prob=1", "collector.latent_explore_steps=4")
+               "collector.latent_explore_prob=1", "collector.latent_explore_steps=4",
+               "model.prior_min_scale=0.1", "model.prior_min_scale_warmup_frames=100000",
+               "model.prior_min_scale_warmup=0.02")
     assert out.returncode == 0, out.stderr[-3000:]
     config = json.loads((run_dir / "config.json").read_text())
     assert (config["collector"]["latent_explore_prob"],
             config["collector"]["latent_explore_steps"]) == (1.0, 4)
     assert json.loads((run_dir / "evaluation.json").read_text())["frames"] == 300
+    from torchrl_aif.trainers.maze import load_run, prior_floor_at
+
+    cfg, agent, env, frames = load_run(run_dir)
+    env.close()
+    assert frames == 300 and agent.world_model.prior.head.min_scale == 0.02
+    assert prior_floor_at(cfg.model, 100_000) == 0.1 and prior_floor_at(cfg.model, None) == 0.1
+    with pytest.raises(ConfigError, match=r"model\.prior_min_scale_warmup\b"):
+        validate_config(parse_config(["preset=smoke", "model.prior_min_scale_warmup=0"]))
 
 
 def test_smoke_preset_runs_end_to_end_and_writes_its_outputs(tmp_path):

@@ -21,6 +21,7 @@ from torchrl_aif.data import REPLAY_KEYS
 from torchrl_aif.evaluation import json_safe
 
 __all__ = ["JointTrainer", "StepSchedule", "close_logger", "consistency_warmup", "log_scalars",
+           "prior_floor_warmup",
            "make_logger", "truncate_csv_logs", "write_history"]
 
 
@@ -87,6 +88,25 @@ def consistency_warmup(loss, weight: float, warmup_frames: int,
         return []
     return [StepSchedule(loss, "consistency_weight", [(0, warmup_weight),
                                                       (warmup_frames, weight)])]
+
+
+def prior_floor_warmup(world_model, floor: float, warmup_frames: int,
+                       warmup_floor: float) -> list[StepSchedule]:
+    """The prior's scale floor on a warm-up, as :class:`JointTrainer` ``schedules``: the
+    world model's prior floor (``world_model.prior.head.min_scale``) is ``warmup_floor`` for
+    the first ``warmup_frames`` frames and ``floor`` from then on; no schedule for
+    ``warmup_frames=0``. The maze recipe's ``model.prior_min_scale_warmup_frames`` /
+    ``model.prior_min_scale_warmup``.
+
+        >>> from torchrl_aif.modules import VariationalRNN
+        >>> wm = VariationalRNN.for_vectors(3)
+        >>> [s(f) for s in prior_floor_warmup(wm, 0.1, 40_000, 0.01) for f in (0, 40_020)]
+        [0.01, 0.1]
+    """
+    if warmup_frames == 0:
+        return []
+    return [StepSchedule(world_model.prior.head, "min_scale",
+                         [(0, warmup_floor), (warmup_frames, floor)])]
 
 
 class JointTrainer:

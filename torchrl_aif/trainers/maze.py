@@ -33,7 +33,8 @@ from torchrl_aif.utils.config import ConfigError, check_device, finite, require
 __all__ = ["FIXED_ON_RESUME", "PRESETS", "CollectorConfig", "Config", "EvalConfig",
            "ModelConfig", "OptimConfig", "ReplayConfig", "load_agent_file",
            "load_agent_or_run", "load_layout",
-           "load_run", "make_agent", "make_env", "make_eval_env", "parse_config", "run_layout",
+           "load_run", "make_agent", "make_env", "make_eval_env", "parse_config", "prior_floor_at",
+           "run_layout",
            "save_checkpoint", "validate_config"]
 
 
@@ -49,6 +50,10 @@ class ModelConfig:
     # floor of the prior's scale (softplus(.) + floor); the posterior's stays 0.01. README
     # "Design decisions": long training sharpens the prior until plans cannot leave it
     prior_min_scale: float = 0.01
+    # a warm-up of that floor: prior_min_scale_warmup for the first
+    # prior_min_scale_warmup_frames frames, prior_min_scale from then on (0 frames: none)
+    prior_min_scale_warmup_frames: int = 0
+    prior_min_scale_warmup: float = 0.01
     # latent steering (README "Design decisions"); the defaults are the original method
     rl_latent: Literal["prior", "acting", "hybrid"] = "prior"  # RL state: prior z, acting z, both
     consistency_weight: float = 0.0  # actor on the posterior branch reproduces the taken action
@@ -282,6 +287,14 @@ def run_layout(run_dir: Path, train_cfg) -> MazeLayout:
     return MazeLayout.load("paper", train_cfg.max_steps)
 
 
+def prior_floor_at(model: ModelConfig, frames: int | None) -> float:
+    """The prior's scale floor a run trained with ``model`` has after ``frames`` frames (its
+    warm-up floor before ``model.prior_min_scale_warmup_frames``; ``None``: the final one)."""
+    if frames is not None and frames < model.prior_min_scale_warmup_frames:
+        return model.prior_min_scale_warmup
+    return model.prior_min_scale
+
+
 def load_run(run_dir: Path):
     train_cfg = config_from_dict(Config, json.loads((run_dir / "config.json").read_text()))
     env = make_eval_env(train_cfg, run_layout(run_dir, train_cfg))
@@ -289,7 +302,9 @@ def load_run(run_dir: Path):
     state = CheckpointManager(run_dir).load()
     agent.load_state_dict(state["agent"])
     agent.eval()
-    return train_cfg, agent, env, state["counters"]["frames"]
+    frames = state["counters"]["frames"]
+    agent.world_model.prior.head.min_scale = prior_floor_at(train_cfg.model, frames)
+    return train_cfg, agent, env, frames
 
 
 def load_agent_file(path: Path):
@@ -306,6 +321,8 @@ def load_agent_file(path: Path):
         return make_agent(holder["cfg"], holder["env"])
 
     agent, _, card = load_released_agent(path, build)
+    agent.world_model.prior.head.min_scale = prior_floor_at(holder["cfg"].model,
+                                                            card.get("frames"))
     return holder["cfg"], agent, holder["env"], card.get("frames")
 
 
