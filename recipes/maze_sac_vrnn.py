@@ -141,7 +141,7 @@ def run(cfg: Config, run_dir: Path) -> dict:
         if dropped:
             print(f"dropped {dropped} csv log rows past frame {counters['frames']}")
     # the prior's floor where the run stands on its warm-up (the loop keeps it from here on)
-    agent.world_model.prior.head.min_scale = prior_floor_at(cfg.model, counters["frames"])
+    agent.world_model.prior_min_scale = prior_floor_at(cfg.model, counters["frames"])
     write_history(run_dir, history)
 
     # --- collection, the joint update, evaluation, checkpoints: the training loop -------------

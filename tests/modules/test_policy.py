@@ -3,6 +3,7 @@
 import dataclasses
 import functools
 
+import pytest
 import torch
 from torchrl.collectors import Collector
 from torchrl.envs.utils import ExplorationType
@@ -157,9 +158,8 @@ def test_latent_exploration_off_and_in_deterministic_mode_leaves_the_habit_laten
 
 
 def test_latent_exploration_rejects_bad_settings():
-    import pytest
-
     from torchrl_aif.modules import LatentExploration
+
     with pytest.raises(ValueError, match="prob must be in"):
         LatentExploration(4, 1.5)
     with pytest.raises(ValueError, match="steps must be an integer"):

@@ -44,6 +44,12 @@ def test_prior_min_scale_floors_the_prior_only():
     assert torch.allclose(out.posterior_scale, torch.full((2, 5, 4), 0.01))
     _, scale = wm.prior(torch.zeros(3, 32))
     assert torch.allclose(scale, torch.full((3, 4), 0.3))
+    # the floor is settable (a schedule changes it in training), checked like the argument
+    wm.prior_min_scale = 0.1
+    assert wm.prior_min_scale == 0.1
+    assert torch.allclose(wm.prior(torch.zeros(3, 32))[1], torch.full((3, 4), 0.1))
+    with pytest.raises(ValueError, match="prior_min_scale must be a finite number > 0"):
+        wm.prior_min_scale = 0.0
     # None keeps the shared floor
     assert VariationalRNN.for_pixels(z_dim=4, hidden_size=32, embed_size=32,
                                      min_scale=0.05).prior.head.min_scale == 0.05

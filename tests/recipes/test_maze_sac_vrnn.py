@@ -172,7 +172,7 @@ def test_latent_exploration_and_floor_warmup_train_end_to_end_and_bad_values_nam
 
     cfg, agent, env, frames = load_run(run_dir)
     env.close()
-    assert frames == 300 and agent.world_model.prior.head.min_scale == 0.02
+    assert frames == 300 and agent.world_model.prior_min_scale == 0.02
     assert prior_floor_at(cfg.model, 100_000) == 0.1 and prior_floor_at(cfg.model, None) == 0.1
     with pytest.raises(ConfigError, match=r"model\.prior_min_scale_warmup\b"):
         validate_config(parse_config(["preset=smoke", "model.prior_min_scale_warmup=0"]))

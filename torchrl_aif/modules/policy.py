@@ -128,9 +128,9 @@ class HabitualLatent(TensorDictModuleBase):
 
 
 class _LatentExploration(nn.Module):
-    def __init__(self, z_dim: int, prob: float, steps: int):
+    def __init__(self, prob: float, steps: int):
         super().__init__()
-        self.z_dim, self.prob, self.steps = z_dim, prob, steps
+        self.prob, self.steps = prob, steps
 
     def forward(self, z, held, is_init):
         if _deterministic():
@@ -171,7 +171,7 @@ class LatentExploration(TensorDictModule):
             raise ValueError(f"prob must be in [0, 1], got {prob!r}")
         if not (isinstance(steps, int) and steps >= 1):
             raise ValueError(f"steps must be an integer >= 1, got {steps!r}")
-        super().__init__(_LatentExploration(z_dim, float(prob), steps),
+        super().__init__(_LatentExploration(float(prob), steps),
                          in_keys=[z_key, state_key, is_init_key],
                          out_keys=[z_key, ("next", state_key)])
         self.state_key = state_key

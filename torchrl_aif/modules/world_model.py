@@ -389,6 +389,18 @@ class VariationalRNN(nn.Module):
     def obs_shape(self) -> tuple[int, ...]:
         return tuple(self.encoder.obs_shape)
 
+    @property
+    def prior_min_scale(self) -> float:
+        """The prior's scale floor (its scale is ``softplus(.) + floor``); settable, as a
+        training schedule of it does (``trainers.loop.prior_floor_warmup``)."""
+        return self.prior.head.min_scale
+
+    @prior_min_scale.setter
+    def prior_min_scale(self, value: float):
+        if not (math.isfinite(value) and value > 0):
+            raise ValueError(f"prior_min_scale must be a finite number > 0, got {value!r}")
+        self.prior.head.min_scale = float(value)
+
     def initial_state(self, batch_shape=(), device=None):
         shape = (*batch_shape, self.hidden_size)
         return torch.zeros(shape, device=device), torch.zeros(shape, device=device)

@@ -191,11 +191,5 @@ def check_model_weights(model) -> None:
             "a finite number >= 0")
     require(finite(m.prior_min_scale) and m.prior_min_scale > 0, "model.prior_min_scale",
             m.prior_min_scale, "a finite number > 0")
-    if hasattr(m, "prior_min_scale_warmup_frames"):  # the maze recipe's floor warm-up
-        require(isinstance(m.prior_min_scale_warmup_frames, int)
-                and m.prior_min_scale_warmup_frames >= 0, "model.prior_min_scale_warmup_frames",
-                m.prior_min_scale_warmup_frames, "an integer >= 0")
-        require(finite(m.prior_min_scale_warmup) and m.prior_min_scale_warmup > 0,
-                "model.prior_min_scale_warmup", m.prior_min_scale_warmup, "a finite number > 0")
     require(finite(m.prior_predictive_weight) and m.prior_predictive_weight >= 0,
             "model.prior_predictive_weight", m.prior_predictive_weight, "a finite number >= 0")

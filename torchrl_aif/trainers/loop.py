@@ -21,8 +21,7 @@ from torchrl_aif.data import REPLAY_KEYS
 from torchrl_aif.evaluation import json_safe
 
 __all__ = ["JointTrainer", "StepSchedule", "close_logger", "consistency_warmup", "log_scalars",
-           "prior_floor_warmup",
-           "make_logger", "truncate_csv_logs", "write_history"]
+           "make_logger", "prior_floor_warmup", "truncate_csv_logs", "write_history"]
 
 
 class StepSchedule:
@@ -93,7 +92,7 @@ def consistency_warmup(loss, weight: float, warmup_frames: int,
 def prior_floor_warmup(world_model, floor: float, warmup_frames: int,
                        warmup_floor: float) -> list[StepSchedule]:
     """The prior's scale floor on a warm-up, as :class:`JointTrainer` ``schedules``: the
-    world model's prior floor (``world_model.prior.head.min_scale``) is ``warmup_floor`` for
+    world model's prior floor (``world_model.prior_min_scale``) is ``warmup_floor`` for
     the first ``warmup_frames`` frames and ``floor`` from then on; no schedule for
     ``warmup_frames=0``. The maze recipe's ``model.prior_min_scale_warmup_frames`` /
     ``model.prior_min_scale_warmup``.
@@ -105,7 +104,7 @@ def prior_floor_warmup(world_model, floor: float, warmup_frames: int,
     """
     if warmup_frames == 0:
         return []
-    return [StepSchedule(world_model.prior.head, "min_scale",
+    return [StepSchedule(world_model, "prior_min_scale",
                          [(0, warmup_floor), (warmup_frames, floor)])]
 
 

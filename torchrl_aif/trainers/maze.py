@@ -235,6 +235,11 @@ def validate_config(cfg: Config) -> Config:
     require(finite(m.kl_weight) and m.kl_weight >= 0, "model.kl_weight", m.kl_weight,
             "a finite number >= 0")
     check_model_weights(m)
+    require(isinstance(m.prior_min_scale_warmup_frames, int)
+            and m.prior_min_scale_warmup_frames >= 0, "model.prior_min_scale_warmup_frames",
+            m.prior_min_scale_warmup_frames, "an integer >= 0")
+    require(finite(m.prior_min_scale_warmup) and m.prior_min_scale_warmup > 0,
+            "model.prior_min_scale_warmup", m.prior_min_scale_warmup, "a finite number > 0")
     check_device("device", cfg.device)
     return cfg
 
@@ -303,7 +308,7 @@ def load_run(run_dir: Path):
     agent.load_state_dict(state["agent"])
     agent.eval()
     frames = state["counters"]["frames"]
-    agent.world_model.prior.head.min_scale = prior_floor_at(train_cfg.model, frames)
+    agent.world_model.prior_min_scale = prior_floor_at(train_cfg.model, frames)
     return train_cfg, agent, env, frames
 
 
@@ -321,8 +326,7 @@ def load_agent_file(path: Path):
         return make_agent(holder["cfg"], holder["env"])
 
     agent, _, card = load_released_agent(path, build)
-    agent.world_model.prior.head.min_scale = prior_floor_at(holder["cfg"].model,
-                                                            card.get("frames"))
+    agent.world_model.prior_min_scale = prior_floor_at(holder["cfg"].model, card.get("frames"))
     return holder["cfg"], agent, holder["env"], card.get("frames")
 
 
