@@ -74,7 +74,7 @@ from torchrl_aif.evaluation.plots import plot_trajectories
 from torchrl_aif.modules import VariationalRNN
 from torchrl_aif.planners import ActiveInferencePlanner
 from torchrl_aif.trainers import HabitualAgent, JointTrainer, JointUpdater
-from torchrl_aif.trainers.agent import check_model_weights
+from torchrl_aif.trainers.agent import check_latent_exploration, check_model_weights
 from torchrl_aif.trainers.loop import consistency_warmup
 from torchrl_aif.utils import apply_overrides, config_from_dict
 from torchrl_aif.utils.config import ConfigError, config_to_dict
@@ -141,6 +141,11 @@ class CollectorConfig:
     goal_start_prob: float = 0.0
     # training episodes starting anywhere outside the goal discs (exploring starts)
     arena_start_prob: float = 0.0
+    # exploration in the latent (the maze recipe's keys): in this share of the training
+    # episodes the habit's z is replaced for the first latent_explore_steps steps by one
+    # latent drawn uniformly from the planner's box [-1, 1]^z
+    latent_explore_prob: float = 0.0
+    latent_explore_steps: int = 4
 
 
 @dataclass(frozen=True)
@@ -219,6 +224,7 @@ def parse_config(argv: list[str]) -> Config:
         saved = config_from_dict(Config, json.loads((Path(cfg.load) / "config.json").read_text()))
         cfg = dataclasses.replace(cfg, env=saved.env, model=saved.model)
     check_model_weights(cfg.model)
+    check_latent_exploration(cfg.collector)
     return cfg
 
 
@@ -302,12 +308,16 @@ def train(cfg: Config, agent: HabitualAgent, history: list[dict]) -> dict:
     c = cfg.collector
     policy = agent.policy()
     eval_env = make_env(cfg, cfg.eval.seed, policy=policy)
+    # the training collector's policy: the same modules, with exploration in the latent if asked
+    train_policy = (agent.policy(latent_explore_prob=c.latent_explore_prob,
+                                 latent_explore_steps=c.latent_explore_steps)
+                    if c.latent_explore_prob > 0 else policy)
     replay_buffer = make_sequence_replay_buffer(
         replay_capacity(cfg.replay.max_episodes, cfg.env.max_steps), cfg.replay.num_slices,
         cfg.replay.slice_len)
     updater = JointUpdater(agent, replay_buffer, lr=cfg.optim.lr, alpha_lr=cfg.optim.alpha_lr,
                            max_grad_norm=cfg.optim.max_grad_norm)
-    collector = Collector(functools.partial(make_env, cfg, cfg.seed + 1, train=True), policy,
+    collector = Collector(functools.partial(make_env, cfg, cfg.seed + 1, train=True), train_policy,
                           frames_per_batch=c.frames_per_batch, total_frames=c.total_frames,
                           auto_register_policy_transforms=True)  # appends the primer
 

@@ -177,6 +177,17 @@ def _find_burn_in(replay_buffer) -> BurnIn | None:
     return None
 
 
+def check_latent_exploration(collector) -> None:
+    """Check both recipes' ``collector.latent_explore_prob`` (in [0, 1]) and
+    ``collector.latent_explore_steps`` (an integer >= 1): a
+    :class:`~torchrl_aif.utils.config.ConfigError` naming the key otherwise."""
+    c = collector
+    require(finite(c.latent_explore_prob) and 0 <= c.latent_explore_prob <= 1,
+            "collector.latent_explore_prob", c.latent_explore_prob, "a number in [0, 1]")
+    require(isinstance(c.latent_explore_steps, int) and c.latent_explore_steps >= 1,
+            "collector.latent_explore_steps", c.latent_explore_steps, "an integer >= 1")
+
+
 def check_model_weights(model) -> None:
     """Check the loss weights both recipes' ``model`` sections share (``consistency_weight``,
     its warm-up, ``prior_min_scale``, ``prior_predictive_weight``): a

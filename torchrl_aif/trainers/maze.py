@@ -25,7 +25,11 @@ from typing import Literal
 
 from torchrl_aif.envs import MazeLayout, make_maze_env
 from torchrl_aif.modules import VariationalRNN, make_state_primer
-from torchrl_aif.trainers.agent import HabitualAgent, check_model_weights
+from torchrl_aif.trainers.agent import (
+    HabitualAgent,
+    check_latent_exploration,
+    check_model_weights,
+)
 from torchrl_aif.utils import CheckpointManager, apply_overrides, config_from_dict
 from torchrl_aif.utils.checkpoint import rng_state
 from torchrl_aif.utils.config import ConfigError, check_device, finite, require
@@ -225,10 +229,7 @@ def validate_config(cfg: Config) -> Config:
             "0 < theta <= 1")
     require(finite(c.goal_start_prob) and 0 <= c.goal_start_prob <= 1,
             "collector.goal_start_prob", c.goal_start_prob, "a number in [0, 1]")
-    require(finite(c.latent_explore_prob) and 0 <= c.latent_explore_prob <= 1,
-            "collector.latent_explore_prob", c.latent_explore_prob, "a number in [0, 1]")
-    require(isinstance(c.latent_explore_steps, int) and c.latent_explore_steps >= 1,
-            "collector.latent_explore_steps", c.latent_explore_steps, "an integer >= 1")
+    check_latent_exploration(c)
     require(finite(c.arena_start_prob) and 0 <= c.arena_start_prob <= 1
             - c.goal_start_prob, "collector.arena_start_prob", c.arena_start_prob,
             "a number in [0, 1 - collector.goal_start_prob]")
