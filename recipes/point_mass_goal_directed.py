@@ -265,6 +265,17 @@ def make_agent(cfg: Config, obs_dim: int) -> HabitualAgent:
     return agent
 
 
+def make_training_policy(cfg: Config, agent: HabitualAgent, policy):
+    """The training collector's policy: ``policy`` itself or, with
+    ``collector.latent_explore_prob > 0``, the same modules with exploration in the latent
+    (:class:`~torchrl_aif.modules.LatentExploration`)."""
+    c = cfg.collector
+    if c.latent_explore_prob == 0:
+        return policy
+    return agent.policy(latent_explore_prob=c.latent_explore_prob,
+                        latent_explore_steps=c.latent_explore_steps)
+
+
 def make_planner(cfg: Config, world_model) -> ActiveInferencePlanner:
     p = cfg.planner
     return ActiveInferencePlanner(world_model, horizon=p.horizon,
@@ -308,10 +319,7 @@ def train(cfg: Config, agent: HabitualAgent, history: list[dict]) -> dict:
     c = cfg.collector
     policy = agent.policy()
     eval_env = make_env(cfg, cfg.eval.seed, policy=policy)
-    # the training collector's policy: the same modules, with exploration in the latent if asked
-    train_policy = (agent.policy(latent_explore_prob=c.latent_explore_prob,
-                                 latent_explore_steps=c.latent_explore_steps)
-                    if c.latent_explore_prob > 0 else policy)
+    train_policy = make_training_policy(cfg, agent, policy)
     replay_buffer = make_sequence_replay_buffer(
         replay_capacity(cfg.replay.max_episodes, cfg.env.max_steps), cfg.replay.num_slices,
         cfg.replay.slice_len)

@@ -84,6 +84,30 @@ def test_consistency_warmup_keys_are_parsed_and_validated():
             recipe.parse_config([bad])
 
 
+def test_latent_exploration_is_in_the_training_policy_only_and_its_keys_are_validated():
+    import pytest
+
+    from torchrl_aif.modules import LatentExploration
+
+    recipe = _recipe()
+    cfg = recipe.parse_config(["collector.latent_explore_prob=0.5",
+                               "collector.latent_explore_steps=3"])
+    agent = recipe.make_agent(cfg, obs_dim=6)
+    policy = agent.policy()
+    train = recipe.make_training_policy(cfg, agent, policy)
+    explore = [m for m in train.modules() if isinstance(m, LatentExploration)]
+    assert len(explore) == 1 and (explore[0].module.prob, explore[0].module.steps) == (0.5, 3)
+    assert not any(isinstance(m, LatentExploration) for m in policy.modules())
+    assert "latent_explore" in train.make_tensordict_primer().primers.keys()
+    off = recipe.parse_config([])
+    assert off.collector.latent_explore_prob == 0.0
+    assert recipe.make_training_policy(off, agent, policy) is policy
+    for bad, key in (("collector.latent_explore_prob=-0.1", "collector.latent_explore_prob"),
+                     ("collector.latent_explore_steps=0", "collector.latent_explore_steps")):
+        with pytest.raises(recipe.ConfigError, match=key.replace(".", r"\.")):
+            recipe.parse_config([bad])
+
+
 def test_smoke_run_trains_plans_and_reports(tmp_path):
     run_dir = tmp_path / "pm"
     out = subprocess.run([sys.executable, str(ROOT / "recipes" / "point_mass_goal_directed.py"),
