@@ -114,6 +114,9 @@ class ModelConfig:
     score_last_frame: bool = False  # as measured (README, Results); the maze's design scores it
     # the decoder also predicts x_{t+1} from the prior branch (README "Design decisions")
     prior_predictive_weight: float = 0.0
+    # the decoder also predicts x_{t+1} from the latent the stored action was generated
+    # from, weight of that NLL; 0: off (README "Design decisions")
+    acting_predictive_weight: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -259,6 +262,7 @@ def make_agent(cfg: Config, obs_dim: int) -> HabitualAgent:
                           score_last_next=m.score_last_frame,
                           consistency_trains_actor=m.consistency_trains_actor,
                           prior_predictive_weight=m.prior_predictive_weight,
+                          acting_predictive_weight=m.acting_predictive_weight,
                           target_entropy=(o.target_entropy if o.target_entropy is not None
                                           else -2.0 * (1.0 - math.log(cfg.env.max_step))))
     agent.loss.rl_weight = o.rl_weight

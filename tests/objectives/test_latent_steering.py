@@ -138,6 +138,8 @@ def test_consistency_loss_is_zero_when_the_actor_already_reproduces_the_action()
     ({"consistency_weight": float("nan")}, "consistency_weight"),
     ({"prior_predictive_weight": -1.0}, "prior_predictive_weight"),
     ({"prior_predictive_weight": float("inf")}, "prior_predictive_weight"),
+    ({"acting_predictive_weight": -0.5}, "acting_predictive_weight"),
+    ({"acting_predictive_weight": float("nan")}, "acting_predictive_weight"),
 ])
 def test_invalid_latent_steering_options_name_the_option(kwargs, message):
     with pytest.raises(ValueError, match=message):
@@ -202,3 +204,32 @@ def test_without_prior_predictive_weight_there_is_no_such_loss():
     agent = _agent()
     assert "loss_prior_nll" not in agent.loss(_batch()).keys()
     assert "loss_prior_nll" not in agent.loss.out_keys
+
+
+@pytest.mark.parametrize("rl_latent", ["prior", "hybrid"])
+def test_acting_predictive_nll_scores_the_next_frame_from_the_stored_latent(rl_latent):
+    td = _batch()
+    agent = _agent(rl_latent=rl_latent, acting_predictive_weight=0.5)
+    agent.loss.sample = False
+    losses = agent.loss(td.clone())
+    assert "loss_acting_nll" in agent.loss.out_keys and "z" in agent.loss.in_keys
+    wm = agent.world_model
+    with torch.no_grad():  # x_{t+1} predicted from LSTM(z_t, h_{t-1}), z_t the stored latent
+        h = wm.rnn(td["z"], _belief(agent, td, "belief_h"), _belief(agent, td, "belief_c"))[0]
+        nll = -wm.decoder.log_prob(wm.decoder(h), td["next", "observation"])
+    assert float(losses["loss_acting_nll"]) == pytest.approx(0.5 * float(nll.mean()), rel=1e-5)
+    # the stored latent is its input (the term's gradient with respect to it is not zero)
+    other = td.clone()
+    other["z"] = other["z"].clone().requires_grad_()
+    (grad,) = torch.autograd.grad(agent.loss(other)["loss_acting_nll"], other["z"])
+    assert float(grad.abs().sum()) > 0
+    losses["loss_acting_nll"].backward()
+    for part in (wm.decoder, wm.rnn, wm.posterior, wm.encoder):
+        assert any(p.grad is not None and p.grad.abs().sum() > 0 for p in part.parameters()), \
+            type(part).__name__
+    assert all(p.grad is None for p in wm.prior.parameters())
+    assert all(p.grad is None for p in agent.actor.parameters())
+    missing = td.clone().exclude("z")
+    with pytest.raises(KeyError, match="acting_predictive_weight"
+                       if rl_latent == "prior" else "rl_latent"):
+        agent.loss(missing)

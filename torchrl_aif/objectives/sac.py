@@ -187,6 +187,15 @@ class JointWorldModelSACLoss(LossModule):
       the LSTM, the prior and, through ``h_{t-1}``, the posterior and the encoder. Measured
       on the maze as a fix for plans the actor does not execute, it did not help (README,
       "Design decisions"); an option, off by default.
+    - ``acting_predictive_weight > 0``: adds ``loss_acting_nll``, that weight times the
+      decoder's NLL of ``x_{t+1}`` predicted from the acting branch ``LSTM(z_t, h_{t-1})``
+      with ``z_t`` the latent the stored action was generated from (needs ``z`` in the batch).
+      The free energy trains the decoder on posterior latents, which know ``x_{t+1}``; a plan
+      optimises latents that do not, and the actor executes them. With the term the model
+      learns what the actor does with a given latent, so a plan's predicted observations are
+      the ones its execution produces (with exploration in the latent, over the planner's
+      box too). Gradients reach the decoder, the LSTM and, through ``h_{t-1}``, the
+      posterior and the encoder; the stored latent is data.
 
     Tensordict keys (change them with :meth:`set_keys`; the free-energy loss follows):
     ``observation``, ``action``, ``reward`` and ``terminated`` (read under ``"next"``),
@@ -221,7 +230,8 @@ class JointWorldModelSACLoss(LossModule):
                  terminated_key="terminated", mask_key=("collector", "mask"), rl_weight=1.0,
                  rl_latent: str = "prior", consistency_weight: float = 0.0,
                  score_last_next: bool = False, z_key="z",
-                 consistency_trains_actor: bool = True, prior_predictive_weight: float = 0.0):
+                 consistency_trains_actor: bool = True, prior_predictive_weight: float = 0.0,
+                 acting_predictive_weight: float = 0.0):
         super().__init__()
         if rl_latent not in ("prior", "acting", "hybrid"):
             raise ValueError(f"rl_latent must be 'prior', 'acting' or 'hybrid', got "
@@ -232,9 +242,13 @@ class JointWorldModelSACLoss(LossModule):
         if not (prior_predictive_weight >= 0 and math.isfinite(prior_predictive_weight)):
             raise ValueError(f"prior_predictive_weight must be finite and >= 0, got "
                              f"{prior_predictive_weight}")
+        if not (acting_predictive_weight >= 0 and math.isfinite(acting_predictive_weight)):
+            raise ValueError(f"acting_predictive_weight must be finite and >= 0, got "
+                             f"{acting_predictive_weight}")
         self.world_model = world_model
         self.sac = sac
         self.prior_predictive_weight = float(prior_predictive_weight)
+        self.acting_predictive_weight = float(acting_predictive_weight)
         self.free_energy = FreeEnergyLoss(world_model, kl_weight,
                                           score_last_next=score_last_next)
         self.rl_weight = float(rl_weight)
@@ -247,16 +261,22 @@ class JointWorldModelSACLoss(LossModule):
     @property
     def in_keys(self) -> list[NestedKey]:
         """The keys :meth:`forward` reads (``mask`` is optional; ``z`` only with
-        ``rl_latent`` "acting" or "hybrid")."""
+        ``rl_latent`` "acting" or "hybrid", or ``acting_predictive_weight > 0``)."""
         k = self.tensor_keys
         keys = [k.observation, k.state_h, k.state_c, k.action, ("next", k.observation),
                 ("next", k.reward), ("next", k.terminated), k.mask]
-        return keys + ([k.z] if self.rl_latent != "prior" else [])
+        return keys + ([k.z] if self.needs_acting_latent else [])
+
+    @property
+    def needs_acting_latent(self) -> bool:
+        """Whether the replayed batch must hold the acting latent ``z``."""
+        return self.rl_latent != "prior" or self.acting_predictive_weight > 0
 
     @property
     def out_keys(self) -> list[str]:
         extra = (["loss_consistency"] if self.consistency_weight > 0 else []) + (
-            ["loss_prior_nll"] if self.prior_predictive_weight > 0 else [])
+            ["loss_prior_nll"] if self.prior_predictive_weight > 0 else []) + (
+            ["loss_acting_nll"] if self.acting_predictive_weight > 0 else [])
         return self.free_energy.out_keys + self.sac.out_keys + extra
 
     def _forward_value_estimator_keys(self, **kwargs) -> None:
@@ -318,14 +338,17 @@ class JointWorldModelSACLoss(LossModule):
         # every branch below steps from the beliefs (bh, bc): their prior and the LSTM gates'
         # recurrent half are computed once (share_state_steps)
         steps = wm.steps_from(bh, bc, share=self.share_state_steps)
-        actor_feature = None
-        if self.rl_latent in ("acting", "hybrid"):
+        actor_feature = acting_feature = None
+        if self.needs_acting_latent:
             z = tensordict.get(keys.z, None)
             if z is None:
-                raise KeyError(f"rl_latent={self.rl_latent!r} needs the acting latent "
-                               f"{keys.z!r} in the replayed batch (keep it in the replay "
-                               "keys)")
-            feature = steps.rnn(z)[0]
+                why = (f"rl_latent={self.rl_latent!r}" if self.rl_latent != "prior"
+                       else f"acting_predictive_weight={self.acting_predictive_weight}")
+                raise KeyError(f"{why} needs the acting latent {keys.z!r} in the replayed "
+                               "batch (keep it in the replay keys)")
+            acting_feature = steps.rnn(z)[0]
+        if self.rl_latent in ("acting", "hybrid"):
+            feature = acting_feature
             if self.rl_latent == "hybrid":
                 actor_feature = steps.prior_step(self.sample)[0]
         else:
@@ -373,6 +396,9 @@ class JointWorldModelSACLoss(LossModule):
                 prior_state = steps.prior_step(self.sample)[0]
             nll = -wm.decoder.log_prob(wm.decoder(prior_state), next_obs)
             out.set("loss_prior_nll", self.prior_predictive_weight * masked_mean(nll, mask))
+        if self.acting_predictive_weight > 0:
+            nll = -wm.decoder.log_prob(wm.decoder(acting_feature), next_obs)
+            out.set("loss_acting_nll", self.acting_predictive_weight * masked_mean(nll, mask))
         return out
 
     @staticmethod

@@ -38,7 +38,7 @@ class HabitualAgent(nn.Module):
         target_entropy (float | "auto"): the temperature's target entropy, in nats of the
             scaled action; ``"auto"`` is SAC's ``-|A|``.
         rl_latent, consistency_weight, score_last_next, consistency_trains_actor,
-        prior_predictive_weight: the
+        prior_predictive_weight, acting_predictive_weight: the
             latent-steering options of
             :class:`~torchrl_aif.objectives.JointWorldModelSACLoss` (defaults: the original
             method).
@@ -49,7 +49,8 @@ class HabitualAgent(nn.Module):
                  kl_weight: float = 1.0, tau: float = 0.005, init_alpha: float = 1.0,
                  rl_latent: str = "prior", consistency_weight: float = 0.0,
                  score_last_next: bool = False, consistency_trains_actor: bool = True,
-                 target_entropy="auto", prior_predictive_weight: float = 0.0):
+                 target_entropy="auto", prior_predictive_weight: float = 0.0,
+                 acting_predictive_weight: float = 0.0):
         super().__init__()
         feat = world_model.hidden_size
         self.world_model = world_model
@@ -63,7 +64,8 @@ class HabitualAgent(nn.Module):
                                            consistency_weight=consistency_weight,
                                            score_last_next=score_last_next,
                                            consistency_trains_actor=consistency_trains_actor,
-                                           prior_predictive_weight=prior_predictive_weight)
+                                           prior_predictive_weight=prior_predictive_weight,
+                                           acting_predictive_weight=acting_predictive_weight)
         self.ou_theta = ou_theta
 
     def policy(self, planner=None, latent_explore_prob: float = 0.0,
@@ -190,7 +192,8 @@ def check_latent_exploration(collector) -> None:
 
 def check_model_weights(model) -> None:
     """Check the loss weights both recipes' ``model`` sections share (``consistency_weight``,
-    its warm-up, ``prior_min_scale``, ``prior_predictive_weight``): a
+    its warm-up, ``prior_min_scale``, ``prior_predictive_weight``,
+    ``acting_predictive_weight``): a
     :class:`~torchrl_aif.utils.config.ConfigError` naming the key and its range otherwise."""
     m = model
     require(finite(m.consistency_weight) and m.consistency_weight >= 0,
@@ -204,3 +207,5 @@ def check_model_weights(model) -> None:
             m.prior_min_scale, "a finite number > 0")
     require(finite(m.prior_predictive_weight) and m.prior_predictive_weight >= 0,
             "model.prior_predictive_weight", m.prior_predictive_weight, "a finite number >= 0")
+    require(finite(m.acting_predictive_weight) and m.acting_predictive_weight >= 0,
+            "model.acting_predictive_weight", m.acting_predictive_weight, "a finite number >= 0")

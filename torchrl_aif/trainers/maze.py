@@ -70,6 +70,9 @@ class ModelConfig:
     # the decoder also predicts x_{t+1} from the habit's own latent (a prior sample), weight
     # of that NLL; 0: off (README "Design decisions")
     prior_predictive_weight: float = 0.0
+    # the decoder also predicts x_{t+1} from the latent the stored action was generated
+    # from, weight of that NLL; 0: off (README "Design decisions")
+    acting_predictive_weight: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -282,6 +285,7 @@ def make_agent(cfg: Config, env) -> HabitualAgent:
                          score_last_next=m.score_last_frame,
                          consistency_trains_actor=m.consistency_trains_actor,
                          prior_predictive_weight=m.prior_predictive_weight,
+                         acting_predictive_weight=m.acting_predictive_weight,
                          target_entropy="auto" if o.target_entropy is None
                          else o.target_entropy).to(cfg.device)
 
