@@ -77,13 +77,14 @@ def test_model_prior_min_scale_reaches_the_prior_and_is_validated():
         _smoke_agent("model.prior_min_scale=0")
 
 
-def test_model_prior_predictive_weight_reaches_the_loss_and_is_validated():
+@pytest.mark.parametrize("weight", ["prior_predictive_weight", "acting_predictive_weight"])
+def test_model_predictive_weights_reach_the_loss_and_are_validated(weight):
     from torchrl_aif.trainers.maze import ConfigError
 
-    for overrides, expected in (([], 0.0), (["model.prior_predictive_weight=0.5"], 0.5)):
-        assert _smoke_agent(*overrides).loss.prior_predictive_weight == expected
-    with pytest.raises(ConfigError, match=r"model\.prior_predictive_weight=-1\.0 is out of "):
-        _smoke_agent("model.prior_predictive_weight=-1")
+    for overrides, expected in (([], 0.0), ([f"model.{weight}=0.5"], 0.5)):
+        assert getattr(_smoke_agent(*overrides).loss, weight) == expected
+    with pytest.raises(ConfigError, match=rf"model\.{weight}=-1\.0 is out of "):
+        _smoke_agent(f"model.{weight}=-1")
 
 
 def test_consistency_warmup_schedules_the_loss_weight_and_is_validated():

@@ -7,6 +7,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 ROOT = Path(__file__).resolve().parents[2]
 ENV = {**os.environ, "OMP_NUM_THREADS": "1", "WANDB_MODE": "disabled"}
 
@@ -58,16 +60,14 @@ def test_model_prior_min_scale_reaches_the_prior_and_is_validated():
         recipe.parse_config(["model.prior_min_scale=-0.1"])
 
 
-def test_model_prior_predictive_weight_reaches_the_loss_and_is_validated():
-    import pytest
-
+@pytest.mark.parametrize("weight", ["prior_predictive_weight", "acting_predictive_weight"])
+def test_model_predictive_weights_reach_the_loss_and_are_validated(weight):
     recipe = _recipe()
-    for overrides, expected in (([], 0.0), (["model.prior_predictive_weight=2"], 2.0)):
+    for overrides, expected in (([], 0.0), ([f"model.{weight}=2"], 2.0)):
         agent = recipe.make_agent(recipe.parse_config(overrides), obs_dim=4)
-        assert agent.loss.prior_predictive_weight == expected
-    with pytest.raises(recipe.ConfigError,
-                       match=r"model\.prior_predictive_weight=nan is out of range"):
-        recipe.parse_config(["model.prior_predictive_weight=nan"])
+        assert getattr(agent.loss, weight) == expected
+    with pytest.raises(recipe.ConfigError, match=rf"model\.{weight}=nan is out of range"):
+        recipe.parse_config([f"model.{weight}=nan"])
 
 
 def test_consistency_warmup_keys_are_parsed_and_validated():
