@@ -47,6 +47,16 @@ Departures from the maze recipe's (paper) values, each for a measured reason:
   is the setting without them. Either way the planner acts only through ``z_t``: whether it
   can reach a goal depends on whether some ``z_t`` turns the actor that way, which
   ``report.json`` measures under ``latent_control``.
+- The model learns what the actor does with a latent (``model.acting_predictive_weight=1``:
+  the decoder also predicts ``x_{t+1}`` from ``LSTM(z_t, h_{t-1})`` with ``z_t`` the latent the
+  stored action came from) and half the training episodes act for their first 4 steps from a
+  latent drawn from the planner's box (``collector.latent_explore_prob=0.5``). Without them
+  the decoder, trained on posterior latents only, predicted for the chosen plans moves of
+  about 1.0 per step (at most 0.35 is possible) that the actor did not make (cosine -0.91
+  between predicted and executed moves; ``scripts/point_mass_plans.py``), and goal-directed
+  success depended on the run (0.04 to 1.00 over 5 seeds on the validation episodes; with
+  both: 0.96 to 1.00; README, Results). ``preset=original`` and ``preset=steer`` turn both
+  off.
 - Planner: 100 RMSProp iterations at lr 0.05 in place of 1000 at 0.005: RMSProp moves each
   ``A^mu`` by about ``lr`` per iteration, so both budgets reach about as far; at lr 0.005 and
   100 iterations the free energy of the chosen plan was still 231 (12 at lr 0.05).
@@ -115,8 +125,8 @@ class ModelConfig:
     # the decoder also predicts x_{t+1} from the prior branch (README "Design decisions")
     prior_predictive_weight: float = 0.0
     # the decoder also predicts x_{t+1} from the latent the stored action was generated
-    # from, weight of that NLL; 0: off (README "Design decisions")
-    acting_predictive_weight: float = 0.0
+    # from, weight of that NLL (see the module docstring; README "Design decisions")
+    acting_predictive_weight: float = 1.0
 
 
 @dataclass(frozen=True)
@@ -146,8 +156,8 @@ class CollectorConfig:
     arena_start_prob: float = 0.0
     # exploration in the latent (the maze recipe's keys): in this share of the training
     # episodes the habit's z is replaced for the first latent_explore_steps steps by one
-    # latent drawn uniformly from the planner's box [-1, 1]^z
-    latent_explore_prob: float = 0.0
+    # latent drawn uniformly from the planner's box [-1, 1]^z (see the module docstring)
+    latent_explore_prob: float = 0.5
     latent_explore_steps: int = 4
 
 
@@ -196,7 +206,8 @@ class Config:
 
 #: The paper's method on this task (the defaults of earlier releases).
 ORIGINAL = ["model.rl_latent=prior", "model.consistency_weight=0",
-            "model.score_last_frame=false", "model.kl_weight=1.0", "optim.rl_weight=0.1"]
+            "model.score_last_frame=false", "model.kl_weight=1.0", "optim.rl_weight=0.1",
+            "model.acting_predictive_weight=0", "collector.latent_explore_prob=0"]
 
 PRESETS = {
     "default": [],

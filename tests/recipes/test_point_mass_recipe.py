@@ -28,9 +28,13 @@ def test_the_default_is_the_steering_design_and_preset_original_the_papers_metho
     m, o = default.model, default.optim
     assert (m.rl_latent, m.consistency_weight, m.score_last_frame, m.kl_weight, o.rl_weight) \
         == ("hybrid", 1.0, False, 0.1, 1.0)
+    # the model also learns from the acting latent, and half the episodes explore in the latent
+    assert (m.acting_predictive_weight, default.collector.latent_explore_prob,
+            default.collector.latent_explore_steps) == (1.0, 0.5, 4)
     m, o = original.model, original.optim
     assert (m.rl_latent, m.consistency_weight, m.score_last_frame, m.kl_weight, o.rl_weight) \
         == ("prior", 0.0, False, 1.0, 0.1)
+    assert (m.acting_predictive_weight, original.collector.latent_explore_prob) == (0.0, 0.0)
     position_only = recipe.parse_config(["preset=position_only"])
     assert position_only.model.rl_latent == "prior" and not position_only.env.observe_visited
 
@@ -63,7 +67,7 @@ def test_model_prior_min_scale_reaches_the_prior_and_is_validated():
 @pytest.mark.parametrize("weight", ["prior_predictive_weight", "acting_predictive_weight"])
 def test_model_predictive_weights_reach_the_loss_and_are_validated(weight):
     recipe = _recipe()
-    for overrides, expected in (([], 0.0), ([f"model.{weight}=2"], 2.0)):
+    for overrides, expected in (([f"model.{weight}=0"], 0.0), ([f"model.{weight}=2"], 2.0)):
         agent = recipe.make_agent(recipe.parse_config(overrides), obs_dim=4)
         assert getattr(agent.loss, weight) == expected
     with pytest.raises(recipe.ConfigError, match=rf"model\.{weight}=nan is out of range"):
@@ -99,8 +103,7 @@ def test_latent_exploration_is_in_the_training_policy_only_and_its_keys_are_vali
     assert len(explore) == 1 and (explore[0].module.prob, explore[0].module.steps) == (0.5, 3)
     assert not any(isinstance(m, LatentExploration) for m in policy.modules())
     assert "latent_explore" in train.make_tensordict_primer().primers.keys()
-    off = recipe.parse_config([])
-    assert off.collector.latent_explore_prob == 0.0
+    off = recipe.parse_config(["collector.latent_explore_prob=0"])
     assert recipe.make_training_policy(off, agent, policy) is policy
     for bad, key in (("collector.latent_explore_prob=-0.1", "collector.latent_explore_prob"),
                      ("collector.latent_explore_steps=0", "collector.latent_explore_steps")):
