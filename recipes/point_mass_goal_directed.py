@@ -54,7 +54,7 @@ Departures from the maze recipe's (paper) values, each for a measured reason:
   the decoder, trained on posterior latents only, predicted for the chosen plans moves of
   about 1.0 per step (at most 0.35 is possible) that the actor did not make (cosine -0.91
   between predicted and executed moves; ``scripts/point_mass_plans.py``), and goal-directed
-  success depended on the run (0.04 to 1.00 over seeds 0-3 on the validation episodes; with
+  success depended on the run (0.00 to 1.00 over seeds 0-4 on the validation episodes; with
   both: 0.96 to 1.00 over seeds 0-4, and 0.98 to 1.00 on the test episodes; README, Results). ``preset=original`` and ``preset=steer`` turn both
   off.
 - Planner: 100 RMSProp iterations at lr 0.05 in place of 1000 at 0.005: RMSProp moves each
