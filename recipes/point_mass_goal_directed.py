@@ -55,8 +55,8 @@ Departures from the maze recipe's (paper) values, each for a measured reason:
   about 1.0 per step (at most 0.35 is possible) that the actor did not make (cosine -0.91
   between predicted and executed moves; ``scripts/point_mass_plans.py``), and goal-directed
   success depended on the run (0.00 to 1.00 over seeds 0-4 on the validation episodes; with
-  both: 0.96 to 1.00 over seeds 0-4, and 0.98 to 1.00 on the test episodes; README, Results). ``preset=original`` and ``preset=steer`` turn both
-  off.
+  both: 0.96 to 1.00 over seeds 0-4, and 0.98 to 1.00 on the test episodes; README,
+  Results). ``preset=original`` and ``preset=steer`` turn both off.
 - Planner: 100 RMSProp iterations at lr 0.05 in place of 1000 at 0.005: RMSProp moves each
   ``A^mu`` by about ``lr`` per iteration, so both budgets reach about as far; at lr 0.005 and
   100 iterations the free energy of the chosen plan was still 231 (12 at lr 0.05).

@@ -17,25 +17,16 @@ predicts moves the actor does not make.
 from __future__ import annotations
 
 import argparse
-import importlib.util
 import json
-import sys
 from pathlib import Path
 
 import torch
 import torch.nn.functional as F
 from torchrl.envs.utils import ExplorationType, set_exploration_type, step_mdp
 
+from torchrl_aif.utils import load_module
+
 ROOT = Path(__file__).resolve().parents[1]
-
-
-def _recipe():
-    spec = importlib.util.spec_from_file_location(
-        "point_mass_recipe", ROOT / "recipes" / "point_mass_goal_directed.py")
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = module  # its dataclasses look their module up
-    spec.loader.exec_module(module)
-    return module
 
 
 @torch.no_grad()
@@ -43,7 +34,7 @@ def plan_execution(run: Path, episodes: int = 10, seed: int = 10_001,
                    iterations: int | None = None) -> dict:
     """``success``, ``prediction_error``, ``predicted_move``, ``executed_move`` and
     ``move_cosine`` (means over the planned steps of ``episodes`` episodes) for one run."""
-    recipe = _recipe()
+    recipe = load_module(ROOT / "recipes" / "point_mass_goal_directed.py", "point_mass_recipe")
     overrides = [f"load={run}"] + ([f"planner.iterations={iterations}"] if iterations else [])
     cfg = recipe.parse_config(overrides)
     torch.manual_seed(seed)

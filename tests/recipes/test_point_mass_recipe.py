@@ -1,6 +1,5 @@
 """The point-mass recipe end to end on its smoke preset, and its presets."""
 
-import importlib.util
 import json
 import os
 import subprocess
@@ -9,17 +8,14 @@ from pathlib import Path
 
 import pytest
 
+from torchrl_aif.utils import load_module
+
 ROOT = Path(__file__).resolve().parents[2]
 ENV = {**os.environ, "OMP_NUM_THREADS": "1", "WANDB_MODE": "disabled"}
 
 
 def _recipe():
-    spec = importlib.util.spec_from_file_location(
-        "point_mass_recipe", ROOT / "recipes" / "point_mass_goal_directed.py")
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = module  # its dataclasses look their module up
-    spec.loader.exec_module(module)
-    return module
+    return load_module(ROOT / "recipes" / "point_mass_goal_directed.py", "point_mass_recipe")
 
 
 def test_the_default_is_the_steering_design_and_preset_original_the_papers_method():

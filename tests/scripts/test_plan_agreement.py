@@ -1,17 +1,14 @@
 """The plan-execution probe (scripts/plan_agreement.py) on a released agent."""
 
-import importlib.util
 from pathlib import Path
 
 import pytest
 
 from torchrl_aif.planners.config import PlannerConfig
+from torchrl_aif.utils import load_module
 
 ROOT = Path(__file__).resolve().parents[2]
-_spec = importlib.util.spec_from_file_location("plan_agreement",
-                                               ROOT / "scripts" / "plan_agreement.py")
-plan_agreement = importlib.util.module_from_spec(_spec)
-_spec.loader.exec_module(plan_agreement)
+plan_agreement = load_module(ROOT / "scripts" / "plan_agreement.py")
 
 
 def test_plans_for_the_goal_the_habit_never_reaches_turn_a_steerable_agents_actor():

@@ -1,16 +1,14 @@
 """The candidate-plan printer (scripts/planner_candidates.py) on a released agent."""
 
-import importlib.util
 import re
 from pathlib import Path
 
 import pytest
 
+from torchrl_aif.utils import load_module
+
 ROOT = Path(__file__).resolve().parents[2]
-_spec = importlib.util.spec_from_file_location("planner_candidates",
-                                               ROOT / "scripts" / "planner_candidates.py")
-planner_candidates = importlib.util.module_from_spec(_spec)
-_spec.loader.exec_module(planner_candidates)
+planner_candidates = load_module(ROOT / "scripts" / "planner_candidates.py")
 AGENT = str(ROOT / "agents" / "gstart-seed0-100k.pt")
 
 

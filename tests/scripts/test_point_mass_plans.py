@@ -1,13 +1,11 @@
 """The point-mass plan-execution probe (scripts/point_mass_plans.py) on released agents."""
 
-import importlib.util
 from pathlib import Path
 
+from torchrl_aif.utils import load_module
+
 ROOT = Path(__file__).resolve().parents[2]
-_spec = importlib.util.spec_from_file_location("point_mass_plans",
-                                               ROOT / "scripts" / "point_mass_plans.py")
-point_mass_plans = importlib.util.module_from_spec(_spec)
-_spec.loader.exec_module(point_mass_plans)
+point_mass_plans = load_module(ROOT / "scripts" / "point_mass_plans.py")
 
 
 def test_plans_of_the_model_trained_on_the_acting_latent_predict_the_moves_the_actor_makes():

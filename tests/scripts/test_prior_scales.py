@@ -1,14 +1,13 @@
 """The prior-scale probe (scripts/prior_scales.py) on released agents."""
 
-import importlib.util
 from pathlib import Path
 
 import pytest
 
+from torchrl_aif.utils import load_module
+
 ROOT = Path(__file__).resolve().parents[2]
-_spec = importlib.util.spec_from_file_location("prior_scales", ROOT / "scripts" / "prior_scales.py")
-prior_scales = importlib.util.module_from_spec(_spec)
-_spec.loader.exec_module(prior_scales)
+prior_scales = load_module(ROOT / "scripts" / "prior_scales.py")
 
 
 def test_the_habit_prior_is_sharper_after_longer_training():

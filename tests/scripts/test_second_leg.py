@@ -1,16 +1,14 @@
 """The second-leg probe (scripts/second_leg.py) on a released agent."""
 
-import importlib.util
 from pathlib import Path
 
 import pytest
 
 from torchrl_aif.trainers.maze import load_agent_file
+from torchrl_aif.utils import load_module
 
 ROOT = Path(__file__).resolve().parents[2]
-_spec = importlib.util.spec_from_file_location("second_leg", ROOT / "scripts" / "second_leg.py")
-second_leg = importlib.util.module_from_spec(_spec)
-_spec.loader.exec_module(second_leg)
+second_leg = load_module(ROOT / "scripts" / "second_leg.py")
 
 
 @pytest.fixture(scope="module")
