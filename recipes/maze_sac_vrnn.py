@@ -100,9 +100,8 @@ def run(cfg: Config, run_dir: Path) -> dict:
     agent = make_agent(cfg, eval_env)  # world model + SAC heads, sized from the env's specs
     policy = agent.policy()  # the habitual acting policy (five TensorDictModules)
     # the training collector's: the same modules, with exploration in the latent if asked
-    train_policy = (agent.policy(latent_explore_prob=cfg.collector.latent_explore_prob,
-                                 latent_explore_steps=cfg.collector.latent_explore_steps)
-                    if cfg.collector.latent_explore_prob > 0 else policy)
+    train_policy = agent.training_policy(policy, cfg.collector.latent_explore_prob,
+                                         cfg.collector.latent_explore_steps)
     eval_env.append_transform(policy.make_tensordict_primer())
     if not cfg.resume:
         layout.to_json(run_dir / "layout.json")

@@ -285,10 +285,14 @@ def make_training_policy(cfg: Config, agent: HabitualAgent, policy):
     ``collector.latent_explore_prob > 0``, the same modules with exploration in the latent
     (:class:`~torchrl_aif.modules.LatentExploration`)."""
     c = cfg.collector
-    if c.latent_explore_prob == 0:
-        return policy
-    return agent.policy(latent_explore_prob=c.latent_explore_prob,
-                        latent_explore_steps=c.latent_explore_steps)
+    return agent.training_policy(policy, c.latent_explore_prob, c.latent_explore_steps)
+
+
+def load_trained_agent(cfg: Config, obs_dim: int) -> HabitualAgent:
+    """The agent of the run directory ``cfg.load`` (its ``agent.pt``), in evaluation mode."""
+    agent = make_agent(cfg, obs_dim)
+    agent.load_state_dict(torch.load(Path(cfg.load) / "agent.pt", weights_only=True))
+    return agent.eval()
 
 
 def make_planner(cfg: Config, world_model) -> ActiveInferencePlanner:
@@ -312,15 +316,16 @@ def main(argv: list[str]) -> dict:
     np.random.seed(cfg.seed)
 
     probe_env = make_env(cfg, cfg.seed)
-    agent = make_agent(cfg, probe_env.observation_spec["observation"].shape[-1])
+    obs_dim = probe_env.observation_spec["observation"].shape[-1]
     probe_env.close()
     history: list[dict] = []
     training = {}
     if cfg.load:
-        agent.load_state_dict(torch.load(Path(cfg.load) / "agent.pt", weights_only=True))
+        agent = load_trained_agent(cfg, obs_dim)
         training = json.loads((Path(cfg.load) / "report.json").read_text()).get("training", {})
         print(f"loaded the agent of {cfg.load}")
     else:
+        agent = make_agent(cfg, obs_dim)
         training = train(cfg, agent, history)
         torch.save(agent.state_dict(), run_dir / "agent.pt")
         (run_dir / "history.jsonl").write_text(

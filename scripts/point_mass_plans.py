@@ -27,6 +27,7 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type, step_mdp
 from torchrl_aif.utils import load_module
 
 ROOT = Path(__file__).resolve().parents[1]
+recipe = load_module(ROOT / "recipes" / "point_mass_goal_directed.py", "point_mass_recipe")
 
 
 @torch.no_grad()
@@ -34,14 +35,11 @@ def plan_execution(run: Path, episodes: int = 10, seed: int = 10_001,
                    iterations: int | None = None) -> dict:
     """``success``, ``prediction_error``, ``predicted_move``, ``executed_move`` and
     ``move_cosine`` (means over the planned steps of ``episodes`` episodes) for one run."""
-    recipe = load_module(ROOT / "recipes" / "point_mass_goal_directed.py", "point_mass_recipe")
     overrides = [f"load={run}"] + ([f"planner.iterations={iterations}"] if iterations else [])
     cfg = recipe.parse_config(overrides)
     torch.manual_seed(seed)
     env = recipe.make_env(cfg, seed, goal_observation=True)
-    agent = recipe.make_agent(cfg, env.observation_spec["observation"].shape[-1])
-    agent.load_state_dict(torch.load(run / "agent.pt", weights_only=True))
-    agent.eval()
+    agent = recipe.load_trained_agent(cfg, env.observation_spec["observation"].shape[-1])
     planner = recipe.make_planner(cfg, agent.world_model)
     planner.write_predictions = True
     policy = agent.policy(planner)

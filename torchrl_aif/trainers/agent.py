@@ -77,6 +77,16 @@ class HabitualAgent(nn.Module):
                                   latent_explore_prob=latent_explore_prob,
                                   latent_explore_steps=latent_explore_steps)
 
+    def training_policy(self, policy, latent_explore_prob: float = 0.0,
+                        latent_explore_steps: int = 8):
+        """The training collector's policy: the habitual ``policy`` itself, or with
+        ``latent_explore_prob > 0`` the same modules with exploration in the latent (both
+        recipes' ``collector.latent_explore_prob`` / ``collector.latent_explore_steps``)."""
+        if latent_explore_prob == 0:
+            return policy
+        return self.policy(latent_explore_prob=latent_explore_prob,
+                           latent_explore_steps=latent_explore_steps)
+
     def model_parameters(self):
         """Every parameter the joint Adam step updates (all but the temperature)."""
         return [p for n, p in self.named_parameters() if n != "sac.log_alpha"
