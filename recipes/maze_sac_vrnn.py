@@ -31,7 +31,12 @@ import numpy as np
 import torch
 from torchrl.collectors import Collector
 
-from torchrl_aif.data import REPLAY_KEYS, make_sequence_replay_buffer, replay_capacity
+from torchrl_aif.data import (
+    REPLAY_KEYS,
+    add_missing_flags,
+    make_sequence_replay_buffer,
+    replay_capacity,
+)
 from torchrl_aif.envs.torchrl_env import unwrap_maze
 from torchrl_aif.evaluation import evaluate_policy, json_safe, records_to_json
 from torchrl_aif.evaluation.plots import plot_learning_curve, plot_trajectories
@@ -100,8 +105,9 @@ def run(cfg: Config, run_dir: Path) -> dict:
     agent = make_agent(cfg, eval_env)  # world model + SAC heads, sized from the env's specs
     policy = agent.policy()  # the habitual acting policy (five TensorDictModules)
     # the training collector's: the same modules, with exploration in the latent if asked
-    train_policy = agent.training_policy(policy, cfg.collector.latent_explore_prob,
-                                         cfg.collector.latent_explore_steps)
+    c = cfg.collector
+    train_policy = agent.training_policy(policy, c.latent_explore_prob, c.latent_explore_steps,
+                                         c.motor_explore_prob, c.motor_explore_steps)
     eval_env.append_transform(policy.make_tensordict_primer())
     if not cfg.resume:
         layout.to_json(run_dir / "layout.json")
@@ -134,6 +140,12 @@ def run(cfg: Config, run_dir: Path) -> dict:
         counters["resumes"] += 1
         set_rng_state(state["rng"])
         print(f"resumed from {checkpoints.loaded} at {counters['frames']} frames")
+        try:  # a flag the training policy writes now, absent from the older frames
+            added = add_missing_flags(replay_buffer, train_policy.stored_keys)
+        except ValueError as err:
+            raise ConfigError(f"resume={run_dir}: {err}") from None
+        if added:
+            print(f"the replayed frames from before this resume get {added} = False")
         # the frames after the checkpoint are played again: drop their csv rows (the csv logger
         # opens its files at its first row, after this)
         dropped = truncate_csv_logs(run_dir / "logs", counters["frames"])
@@ -168,7 +180,8 @@ def run(cfg: Config, run_dir: Path) -> dict:
             trainer = JointTrainer(
                 collector, replay_buffer, updater, total_frames=c.total_frames,
                 random_frames=c.random_frames, update_every=c.update_every,
-                replay_keys=(*REPLAY_KEYS, "goal_index"),  # goal frames for goal_from_replay
+                # goal frames for goal_from_replay; the exploration flag, if any
+                replay_keys=(*REPLAY_KEYS, "goal_index", *train_policy.stored_keys),
                 evaluate=evaluate, eval_every=cfg.eval.every_frames, checkpoint=checkpoint,
                 checkpoint_every=cfg.checkpoint_every, logger=logger, counters=counters,
                 history=history, stop=stop, progress=cfg.progress,

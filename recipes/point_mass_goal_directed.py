@@ -77,7 +77,7 @@ import numpy as np
 import torch
 from torchrl.collectors import Collector
 
-from torchrl_aif.data import make_sequence_replay_buffer, replay_capacity
+from torchrl_aif.data import REPLAY_KEYS, make_sequence_replay_buffer, replay_capacity
 from torchrl_aif.envs.point_mass import make_point_mass_env, unwrap_point_mass
 from torchrl_aif.evaluation import evaluate_policy, json_safe, records_to_json
 from torchrl_aif.evaluation.plots import plot_trajectories
@@ -159,6 +159,11 @@ class CollectorConfig:
     # latent drawn uniformly from the planner's box [-1, 1]^z (see the module docstring)
     latent_explore_prob: float = 0.5
     latent_explore_steps: int = 4
+    # exploration in the motor (the maze recipe's keys): in this share of the training
+    # episodes the action is replaced for the first motor_explore_steps steps by one action
+    # drawn uniformly from the action box, independent of the actor
+    motor_explore_prob: float = 0.0
+    motor_explore_steps: int = 4
 
 
 @dataclass(frozen=True)
@@ -282,10 +287,13 @@ def make_agent(cfg: Config, obs_dim: int) -> HabitualAgent:
 
 def make_training_policy(cfg: Config, agent: HabitualAgent, policy):
     """The training collector's policy: ``policy`` itself or, with
-    ``collector.latent_explore_prob > 0``, the same modules with exploration in the latent
-    (:class:`~torchrl_aif.modules.LatentExploration`)."""
+    ``collector.latent_explore_prob > 0`` / ``collector.motor_explore_prob > 0``, the same
+    modules with exploration in the latent / the motor
+    (:class:`~torchrl_aif.modules.LatentExploration`,
+    :class:`~torchrl_aif.modules.MotorExploration`)."""
     c = cfg.collector
-    return agent.training_policy(policy, c.latent_explore_prob, c.latent_explore_steps)
+    return agent.training_policy(policy, c.latent_explore_prob, c.latent_explore_steps,
+                                 c.motor_explore_prob, c.motor_explore_steps)
 
 
 def load_trained_agent(cfg: Config, obs_dim: int) -> HabitualAgent:
@@ -356,6 +364,7 @@ def train(cfg: Config, agent: HabitualAgent, history: list[dict]) -> dict:
 
     trainer = JointTrainer(collector, replay_buffer, updater, total_frames=c.total_frames,
                            random_frames=c.random_frames, update_every=c.update_every,
+                           replay_keys=(*REPLAY_KEYS, *train_policy.stored_keys),
                            evaluate=evaluate, eval_every=cfg.eval.every_frames,
                            history=history, progress=cfg.progress, window=50,
                            schedules=consistency_warmup(agent.loss, cfg.model.consistency_weight,

@@ -233,3 +233,27 @@ def test_frames_written_without_their_next_observation_are_left_out_of_the_losse
     assert seen > 0 and rb.unlinked == seen
     found, _ = rb.next_observations(torch.tensor([18, 19]))
     assert found.tolist() == [True, False]
+
+
+def test_frames_from_before_a_flag_existed_get_it_false_and_new_frames_keep_theirs(tmp_path):
+    from torchrl_aif.data import add_missing_flags
+
+    rb = make_sequence_replay_buffer(100, num_slices=2, slice_len=4)
+    assert add_missing_flags(rb, ["motor_explored"]) == []  # empty: the first write sets it
+    old = torch.cat(_episodes([12, 9]))
+    rb.extend(old)
+    assert add_missing_flags(rb, ["motor_explored"]) == ["motor_explored"]
+    assert add_missing_flags(rb, ["motor_explored"]) == []  # present now
+    new = torch.cat(_episodes([6], seed=1))
+    new["motor_explored"] = (torch.arange(6) < 3)[:, None]
+    new[("collector", "traj_ids")] += 2
+    rb.extend(new)
+    flags = rb.storage[:len(rb)]["motor_explored"].squeeze(-1)
+    assert flags.tolist() == [False] * 21 + [True] * 3 + [False] * 3
+    assert rb.sample()["motor_explored"].shape == (2, 4, 1)
+
+    disk = make_sequence_replay_buffer(100, num_slices=2, slice_len=4,
+                                       scratch_dir=str(tmp_path / "mm"))
+    disk.extend(old)
+    with pytest.raises(ValueError, match=r"memory-mapped storage has no \['motor_explored'\]"):
+        add_missing_flags(disk, ["motor_explored"])

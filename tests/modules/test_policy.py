@@ -168,3 +168,65 @@ def test_latent_exploration_rejects_bad_settings():
     with pytest.raises(ValueError, match="habitual training policy"):
         make_acting_policy(wm, TanhGaussianActorHead(HIDDEN, 2, 2.0), planner=object(),
                            latent_explore_prob=0.5)
+
+
+def _motor_collect(prob, steps, frames=18, exploration=ExplorationType.RANDOM):
+    torch.manual_seed(0)
+    wm = VariationalRNN.for_pixels(z_dim=4, hidden_size=HIDDEN, embed_size=16, mlp_size=16)
+    actor = TanhGaussianActorHead(HIDDEN, 2, 2.0, hidden=(16,))
+    policy = make_acting_policy(wm, actor, motor_explore_prob=prob, motor_explore_steps=steps)
+    collector = Collector(functools.partial(make_maze_env, layout=dataclasses.replace(
+        MazeLayout.paper(), max_steps=6)), policy, frames_per_batch=frames, total_frames=frames,
+        exploration_type=exploration, auto_register_policy_transforms=True)
+    collector.set_seed(0)
+    batch = next(iter(collector))
+    collector.shutdown()
+    return policy, actor, batch
+
+
+def test_motor_exploration_holds_one_box_action_for_the_first_steps_and_flags_them():
+    policy, actor, batch = _motor_collect(prob=1.0, steps=3)  # three episodes of 6 steps
+    assert policy.stored_keys == ("motor_explored",)
+    action, flag = batch["action"], batch["motor_explored"]
+    assert flag.shape == (18, 1) and flag.dtype == torch.bool
+    assert flag.squeeze(-1).tolist() == [True] * 3 + [False] * 3 + [True] * 3 + [False] * 3 \
+        + [True] * 3 + [False] * 3
+    for start in (0, 6, 12):
+        held = action[start]
+        assert held.abs().max() <= 2.0
+        for t in (1, 2):  # the same action for the episode's first 3 steps
+            assert torch.equal(action[start + t], held)
+        assert not torch.equal(action[start + 3], held)  # then the actor's own action again
+    assert not torch.equal(action[0], action[6])  # a fresh action per episode
+    # the unflagged steps are the actor's: high * tanh(mu + sigma * eps) with the stored noise
+    with torch.no_grad():
+        mu, sigma = actor(batch["feature"])
+        own = 2.0 * torch.tanh(mu + sigma * batch["next", "motor_noise"])
+    keep = ~flag.squeeze(-1)
+    torch.testing.assert_close(action[keep], own[keep])
+    assert (action[~keep] - own[~keep]).abs().max() > 0.1
+    assert batch["motor_explore"].shape == (18, 3)
+
+
+def test_motor_exploration_off_or_deterministic_leaves_the_actor_action_and_flags_nothing():
+    policy, _, batch = _motor_collect(prob=0.0, steps=3)
+    assert policy.stored_keys == () and "motor_explored" not in batch.keys()
+    _, actor, batch = _motor_collect(prob=1.0, steps=3, exploration=ExplorationType.DETERMINISTIC)
+    assert not batch["motor_explored"].any()
+    with torch.no_grad():
+        torch.testing.assert_close(batch["action"], 2.0 * torch.tanh(actor(batch["feature"])[0]))
+
+
+def test_motor_exploration_rejects_bad_settings():
+    from torchrl_aif.modules import MotorExploration
+
+    with pytest.raises(ValueError, match="prob must be in"):
+        MotorExploration(2, 2.0, -0.1)
+    with pytest.raises(ValueError, match="steps must be an integer"):
+        MotorExploration(2, 2.0, 0.5, steps=0)
+    with pytest.raises(ValueError, match="action_high must be finite"):
+        MotorExploration(2, float("inf"), 0.5)
+    wm = VariationalRNN.for_vectors(3, z_dim=4, hidden_size=HIDDEN)
+    with pytest.raises(ValueError, match="habitual training policy"):
+        make_acting_policy(wm, TanhGaussianActorHead(HIDDEN, 2, 2.0), planner=object(),
+                           motor_explore_prob=0.5)

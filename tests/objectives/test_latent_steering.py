@@ -233,3 +233,23 @@ def test_acting_predictive_nll_scores_the_next_frame_from_the_stored_latent(rl_l
     with pytest.raises(KeyError, match="acting_predictive_weight"
                        if rl_latent == "prior" else "rl_latent"):
         agent.loss(missing)
+
+
+def test_acting_predictive_nll_leaves_out_the_steps_whose_action_was_motor_explored():
+    agent = _agent(rl_latent="hybrid", acting_predictive_weight=0.5)
+    agent.loss.sample = False
+    td = _batch(mask=torch.ones(B, T, dtype=torch.bool))
+    flag = torch.zeros(B, T, 1, dtype=torch.bool)
+    flag[:, :2] = True  # the first two steps of each slice: held box actions
+    flagged = td.clone().set("motor_explored", flag)
+    masked = td.clone().set(("collector", "mask"), ~flag.squeeze(-1))
+    got = float(agent.loss(flagged)["loss_acting_nll"])
+    assert got == pytest.approx(float(agent.loss(masked)["loss_acting_nll"]), rel=1e-6)
+    assert got != pytest.approx(float(agent.loss(td.clone())["loss_acting_nll"]), rel=1e-6)
+    # the other terms still score every step (the consistency and free energy are unchanged)
+    for key in ("free_energy", "loss_qvalue"):
+        assert float(agent.loss(flagged)[key]) == pytest.approx(float(agent.loss(td.clone())[key]),
+                                                                rel=1e-6), key
+    # without a mask the flag alone selects the scored steps
+    got = float(agent.loss(_batch().set("motor_explored", flag))["loss_acting_nll"])
+    assert got == pytest.approx(float(agent.loss(masked)["loss_acting_nll"]), rel=1e-6)

@@ -337,3 +337,31 @@ def test_a_run_killed_with_sigkill_resumes_from_its_last_checkpoint(tmp_path):
     traj = rb.storage[:900].get(("collector", "traj_ids"))
     # trajectory ids restart above the pre-kill ones, so no slice joins two episodes
     assert (traj[killed_at:].min() > traj[:killed_at].max())
+
+
+def test_a_run_resumed_with_motor_exploration_stores_its_flag_and_bad_values_name_the_key(
+        tmp_path):
+    from tensordict import TensorDict
+
+    from torchrl_aif.trainers.maze import ConfigError, parse_config, validate_config
+
+    for arg, key in (("collector.motor_explore_prob=-1", "collector.motor_explore_prob"),
+                     ("collector.motor_explore_steps=0", "collector.motor_explore_steps")):
+        with pytest.raises(ConfigError, match=key.replace(".", r"\.")):
+            validate_config(parse_config(["preset=smoke", arg]))
+    run_dir = tmp_path / "motor"
+    out = _run("preset=smoke", "logger=csv", f"run_dir={run_dir}", "progress=false",
+               "collector.total_frames=180", "eval.every_frames=1000")
+    assert out.returncode == 0, out.stderr[-3000:]
+    # continued with held box actions in every episode: the older frames get the flag False
+    out = _run(f"resume={run_dir}", "collector.total_frames=240", "progress=false",
+               "collector.motor_explore_prob=1", "collector.motor_explore_steps=4",
+               "model.rl_latent=hybrid", "model.acting_predictive_weight=1")
+    assert out.returncode == 0, out.stderr[-3000:]
+    assert "get ['motor_explored'] = False" in out.stdout
+    _, ckpt = _state(run_dir)
+    data = TensorDict.load_memmap(ckpt / "replay" / "storage")
+    flag, step = data["motor_explored"].squeeze(-1), data["step_count"].squeeze(-1)
+    assert len(data) == 240 and not flag[:180].any()
+    # from the resume on: exactly the first 4 steps of each episode (episodes start anew there)
+    assert torch.equal(flag[180:], step[180:] < 4) and flag[180:].any()

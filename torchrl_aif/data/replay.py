@@ -14,8 +14,8 @@ from torchrl.data import LazyMemmapStorage, LazyTensorStorage, SliceSampler, Ten
 
 from torchrl_aif.modules.world_model import VariationalRNN
 
-__all__ = ["BurnIn", "REPLAY_KEYS", "SequenceReplayBuffer", "make_sequence_replay_buffer",
-           "replay_capacity"]
+__all__ = ["BurnIn", "REPLAY_KEYS", "SequenceReplayBuffer", "add_missing_flags",
+           "make_sequence_replay_buffer", "replay_capacity"]
 
 #: The keys a collector batch keeps in the buffer (the policy's intermediate keys are dropped).
 #: ``"z"`` is the latent the action was generated from (prior sample or planned). The carried
@@ -191,6 +191,25 @@ class SequenceReplayBuffer(TensorDictReplayBuffer):
                 values[row] = final
                 found[row] = True
         return found, values[found]
+
+
+def add_missing_flags(replay_buffer, keys) -> list:
+    """Give the frames of a filled buffer that predate a boolean per-frame flag (``[1]``) the
+    flag, ``False`` everywhere, so a run resumed with a policy that writes it (such as
+    :class:`~torchrl_aif.modules.MotorExploration`'s ``"motor_explored"``) stores it from
+    then on. Returns the keys added. An empty buffer needs nothing (its first write sets the
+    keys). Memory-mapped storage cannot grow a key: a ``ValueError`` names it."""
+    if not len(replay_buffer):
+        return []
+    data = replay_buffer.storage._storage
+    missing = [k for k in keys if k not in data.keys(True)]
+    if missing and data.is_locked:
+        raise ValueError(f"the replay buffer's memory-mapped storage has no {missing} entries "
+                         "and cannot add them: resume without the policy option that writes "
+                         "them, or start a new run")
+    for key in missing:
+        data.set(key, torch.zeros(*data.batch_size, 1, dtype=torch.bool, device=data.device))
+    return missing
 
 
 def make_sequence_replay_buffer(

@@ -5,6 +5,7 @@ from torchrl_aif.modules.policy import (
     CarryState,
     HabitualLatent,
     LatentExploration,
+    MotorExploration,
     MotorPolicy,
     PosteriorFilter,
     PriorLatent,
@@ -31,8 +32,8 @@ from torchrl_aif.modules.world_model import (
 __all__ = [
     "ActingPolicy", "BernoulliDecoder", "CarryState", "ConvEncoder", "GaussianDecoder",
     "HabitualLatent", "LatentExploration", "LatentPosterior", "LatentPrior", "MLPEncoder",
-    "MotorPolicy", "PosteriorFilter", "PriorLatent", "QValueHead", "RecurrentFeature",
-    "RecurrentStep", "StepsFrom", "TanhGaussianActorHead", "ValueHead", "VariationalRNN",
-    "check_observation", "gaussian_kl", "make_acting_policy", "make_state_primer",
-    "observation_to_float", "ou_step",
+    "MotorExploration", "MotorPolicy", "PosteriorFilter", "PriorLatent", "QValueHead",
+    "RecurrentFeature", "RecurrentStep", "StepsFrom", "TanhGaussianActorHead", "ValueHead",
+    "VariationalRNN", "check_observation", "gaussian_kl", "make_acting_policy",
+    "make_state_primer", "observation_to_float", "ou_step",
 ]

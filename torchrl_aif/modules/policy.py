@@ -13,12 +13,17 @@ One policy call at step ``t`` with ``x_t`` just observed and the carried state `
    replaced for their first steps by a latent drawn once from the planner's box;
 4. :class:`RecurrentFeature` — ``h_t = LSTM(z_t, h_{t-1})``, the RL state; then
    :class:`MotorPolicy` — ``a_t ~ pi(h_t)`` with temporally correlated noise;
+   (training only, optional) :class:`MotorExploration` — in a share of the episodes, ``a_t``
+   replaced for their first steps by an action drawn once from the action box, whatever the
+   actor says, and the step marked ``"motor_explored"``;
 5. :class:`CarryState` — write ``h_{t-1}`` as ``("next", "h")``, ``("next", "c")``.
 
 All keys are arguments; :func:`make_acting_policy` builds the chain with the default keys.
 """
 
 from __future__ import annotations
+
+import math
 
 import torch
 from tensordict.nn import TensorDictModule, TensorDictModuleBase, TensorDictSequential
@@ -34,6 +39,7 @@ __all__ = [
     "CarryState",
     "HabitualLatent",
     "LatentExploration",
+    "MotorExploration",
     "MotorPolicy",
     "PosteriorFilter",
     "PriorLatent",
@@ -176,6 +182,7 @@ class LatentExploration(TensorDictModule):
                          out_keys=[z_key, ("next", state_key)])
         self.state_key = state_key
         self.z_dim = z_dim
+        self.state_size = z_dim + 1  # the carried entry: the held latent and its steps left
 
 
 class _RecurrentFeature(nn.Module):
@@ -227,6 +234,63 @@ class MotorPolicy(TensorDictModule):
                          out_keys=[action_key, ("next", noise_key)])
 
 
+class _MotorExploration(nn.Module):
+    def __init__(self, prob: float, steps: int, high: float):
+        super().__init__()
+        self.prob, self.steps, self.high = prob, steps, high
+
+    def forward(self, action, held, is_init):
+        if _deterministic():
+            return action, torch.zeros_like(action[..., :1], dtype=torch.bool), held
+        held = held.clone()
+        start = is_init.reshape(*action.shape[:-1], 1).to(torch.bool)
+        if start.any():  # a new episode: explore with probability prob, from a fresh action
+            explore = torch.rand(*action.shape[:-1], 1, device=action.device) < self.prob
+            fresh = (torch.rand_like(action) * 2 - 1) * self.high
+            left = torch.full_like(held[..., -1:], float(self.steps)) * explore
+            held = torch.where(start, torch.cat([fresh, left], -1), held)
+        left = held[..., -1:]
+        active = left > 0
+        action = torch.where(active, held[..., :-1].to(action.dtype), action)
+        held = torch.cat([held[..., :-1], (left - 1).clamp_min(0)], -1)
+        return action, active, held
+
+
+class MotorExploration(TensorDictModule):
+    """Exploration in the motor (training only): at each episode start, with probability
+    ``prob``, an action is drawn uniformly from the action box ``[-high, high]^action_dim`` and
+    replaces the actor's action for the episode's first ``steps`` steps, whatever the latent
+    and the actor say; those steps are marked ``True`` under ``flag_key`` (``[1]``, bool).
+
+    :class:`LatentExploration` acts through the actor: once the actor has stopped answering the
+    latent, its box latents make the habit's moves and the replay shows nothing else, so the
+    terms that teach the actor to follow a latent (the consistency term) see only moves that the
+    state alone predicts (README, Results). Held actions are independent of the actor: the
+    posterior latent of such a step encodes a move the habit does not make, and the consistency
+    term asks the actor to make it from that latent. The stored ``z`` did not produce the
+    action: :class:`~torchrl_aif.objectives.JointWorldModelSACLoss` leaves the flagged steps out
+    of its acting prediction (keep ``flag_key`` in the replay keys: :attr:`ActingPolicy.
+    stored_keys`). The goal stays hidden. The held action and its steps left are carried under
+    ``state_key`` (``[action_dim + 1]``, zeros at reset). Deterministic exploration mode
+    (evaluation) leaves the action unchanged and flags nothing.
+    """
+
+    def __init__(self, action_dim: int, action_high: float, prob: float, steps: int = 8,
+                 action_key="action", state_key="motor_explore", flag_key="motor_explored",
+                 is_init_key="is_init"):
+        if not (0.0 <= prob <= 1.0):
+            raise ValueError(f"prob must be in [0, 1], got {prob!r}")
+        if not (isinstance(steps, int) and steps >= 1):
+            raise ValueError(f"steps must be an integer >= 1, got {steps!r}")
+        if not (action_high > 0 and math.isfinite(action_high)):
+            raise ValueError(f"action_high must be finite and > 0, got {action_high!r}")
+        super().__init__(_MotorExploration(float(prob), steps, float(action_high)),
+                         in_keys=[action_key, state_key, is_init_key],
+                         out_keys=[action_key, flag_key, ("next", state_key)])
+        self.state_key, self.flag_key = state_key, flag_key
+        self.state_size = action_dim + 1  # the carried entry: the held action and steps left
+
+
 class CarryState(TensorDictModuleBase):
     """Step 5: the belief ``h_{t-1}`` (refreshed by a planner, if any) becomes the carried
     state of the next call."""
@@ -260,8 +324,13 @@ class ActingPolicy(TensorDictSequential):
     def __init__(self, *modules, hidden_size: int, action_dim: int, state_keys=("h", "c"),
                  noise_key="motor_noise"):
         super().__init__(*modules)
-        extra = {m.state_key: m.z_dim + 1 for m in modules if isinstance(m, LatentExploration)}
+        extra = {m.state_key: m.state_size for m in modules
+                 if isinstance(m, (LatentExploration, MotorExploration))}
         self._primer_args = (hidden_size, action_dim, tuple(state_keys), noise_key, extra)
+        #: the keys this policy writes that a training loop must keep in its replay buffer
+        #: besides ``REPLAY_KEYS`` (:class:`MotorExploration`'s flag)
+        self.stored_keys = tuple(m.flag_key for m in modules
+                                 if isinstance(m, MotorExploration))
 
     def make_tensordict_primer(self) -> TensorDictPrimer:
         return make_state_primer(*self._primer_args)
@@ -270,11 +339,13 @@ class ActingPolicy(TensorDictSequential):
 def make_acting_policy(world_model: VariationalRNN, actor: TanhGaussianActorHead,
                        planner: TensorDictModuleBase | None = None, theta: float = 0.3,
                        observation_key: str = "observation", latent_explore_prob: float = 0.0,
-                       latent_explore_steps: int = 8) -> ActingPolicy:
+                       latent_explore_steps: int = 8, motor_explore_prob: float = 0.0,
+                       motor_explore_steps: int = 8) -> ActingPolicy:
     """The habitual policy (``planner=None``) or the goal-directed one: the planner, which
     computes the refreshed belief and ``z_t`` itself, in place of steps 1-2.
     ``latent_explore_prob > 0`` (a training policy, habitual only): :class:`LatentExploration`
-    after step 2.
+    after step 2; ``motor_explore_prob > 0`` (likewise): :class:`MotorExploration` after
+    step 4.
 
     Examples:
         >>> from tensordict import TensorDict
@@ -290,13 +361,17 @@ def make_acting_policy(world_model: VariationalRNN, actor: TanhGaussianActorHead
         modules = [HabitualLatent(PosteriorFilter(world_model, observation_key),
                                   PriorLatent(world_model))]
     else:  # the planner writes both the belief and z: it replaces steps 1 and 2
-        if latent_explore_prob > 0:
-            raise ValueError("latent exploration is for the habitual training policy; a "
-                             "planner was given")
+        if latent_explore_prob > 0 or motor_explore_prob > 0:
+            raise ValueError("latent and motor exploration are for the habitual training "
+                             "policy; a planner was given")
         modules = [planner]
     if latent_explore_prob > 0:
         modules.append(LatentExploration(world_model.z_dim, latent_explore_prob,
                                          latent_explore_steps))
-    modules += [RecurrentFeature(world_model), MotorPolicy(actor, theta), CarryState()]
+    modules += [RecurrentFeature(world_model), MotorPolicy(actor, theta)]
+    if motor_explore_prob > 0:
+        modules.append(MotorExploration(actor.action_dim, actor.action_high,
+                                        motor_explore_prob, motor_explore_steps))
+    modules.append(CarryState())
     return ActingPolicy(*modules, hidden_size=world_model.hidden_size,
                         action_dim=actor.action_dim)

@@ -195,13 +195,17 @@ class JointWorldModelSACLoss(LossModule):
       learns what the actor does with a given latent, so a plan's predicted observations are
       the ones its execution produces (with exploration in the latent, over the planner's
       box too). Gradients reach the decoder, the LSTM and, through ``h_{t-1}``, the
-      posterior and the encoder; the stored latent is data.
+      posterior and the encoder; the stored latent is data. Steps marked ``True`` under
+      ``motor_explored`` (:class:`~torchrl_aif.modules.MotorExploration`: the action was drawn
+      from the action box, not generated from the stored latent) are left out of this term;
+      without the key in the batch every valid step is scored.
 
     Tensordict keys (change them with :meth:`set_keys`; the free-energy loss follows):
     ``observation``, ``action``, ``reward`` and ``terminated`` (read under ``"next"``),
-    ``mask``, ``z`` (the acting latent), ``state_h`` / ``state_c`` (the carried state at each
-    slice's first frame, written by the burn-in), ``belief_h`` / ``belief_c`` (where the
-    filtered states are written). The ``*_key`` arguments set the same keys.
+    ``mask``, ``z`` (the acting latent), ``motor_explored`` (optional), ``state_h`` /
+    ``state_c`` (the carried state at each slice's first frame, written by the burn-in),
+    ``belief_h`` / ``belief_c`` (where the filtered states are written). The ``*_key``
+    arguments set the same keys.
 
     Returns the union of both losses' outputs; sum the ``loss_*`` entries and back-propagate once.
     """
@@ -219,6 +223,7 @@ class JointWorldModelSACLoss(LossModule):
         belief_h: NestedKey = "belief_h"
         belief_c: NestedKey = "belief_c"
         next_embedding: NestedKey = "next_embedding"
+        motor_explored: NestedKey = "motor_explored"
 
     default_keys = _AcceptedKeys
     #: the keys the free-energy loss shares with this loss
@@ -398,7 +403,13 @@ class JointWorldModelSACLoss(LossModule):
             out.set("loss_prior_nll", self.prior_predictive_weight * masked_mean(nll, mask))
         if self.acting_predictive_weight > 0:
             nll = -wm.decoder.log_prob(wm.decoder(acting_feature), next_obs)
-            out.set("loss_acting_nll", self.acting_predictive_weight * masked_mean(nll, mask))
+            scored = mask
+            explored = tensordict.get(keys.motor_explored, None)
+            if explored is not None:  # held box actions: not generated from the stored z
+                kept = ~explored.reshape(nll.shape).to(torch.bool)
+                scored = kept if mask is None else mask.to(torch.bool) & kept
+            out.set("loss_acting_nll",
+                    self.acting_predictive_weight * masked_mean(nll, scored))
         return out
 
     @staticmethod

@@ -69,23 +69,32 @@ class HabitualAgent(nn.Module):
         self.ou_theta = ou_theta
 
     def policy(self, planner=None, latent_explore_prob: float = 0.0,
-               latent_explore_steps: int = 8):
+               latent_explore_steps: int = 8, motor_explore_prob: float = 0.0,
+               motor_explore_steps: int = 8):
         """The acting policy (habitual, or goal-directed with a planner in slot 3);
-        ``latent_explore_prob > 0``: the habitual training policy with
-        :class:`~torchrl_aif.modules.LatentExploration`."""
+        ``latent_explore_prob > 0`` / ``motor_explore_prob > 0``: the habitual training policy
+        with :class:`~torchrl_aif.modules.LatentExploration` /
+        :class:`~torchrl_aif.modules.MotorExploration`."""
         return make_acting_policy(self.world_model, self.actor, planner, self.ou_theta,
                                   latent_explore_prob=latent_explore_prob,
-                                  latent_explore_steps=latent_explore_steps)
+                                  latent_explore_steps=latent_explore_steps,
+                                  motor_explore_prob=motor_explore_prob,
+                                  motor_explore_steps=motor_explore_steps)
 
     def training_policy(self, policy, latent_explore_prob: float = 0.0,
-                        latent_explore_steps: int = 8):
-        """The training collector's policy: the habitual ``policy`` itself, or with
-        ``latent_explore_prob > 0`` the same modules with exploration in the latent (both
-        recipes' ``collector.latent_explore_prob`` / ``collector.latent_explore_steps``)."""
-        if latent_explore_prob == 0:
+                        latent_explore_steps: int = 8, motor_explore_prob: float = 0.0,
+                        motor_explore_steps: int = 8):
+        """The training collector's policy: the habitual ``policy`` itself, or the same modules
+        with exploration in the latent (``latent_explore_prob > 0``) and/or in the motor
+        (``motor_explore_prob > 0``): both recipes' ``collector.latent_explore_*`` and
+        ``collector.motor_explore_*``. Keep its :attr:`~torchrl_aif.modules.ActingPolicy.
+        stored_keys` in the replay buffer."""
+        if latent_explore_prob == 0 and motor_explore_prob == 0:
             return policy
         return self.policy(latent_explore_prob=latent_explore_prob,
-                           latent_explore_steps=latent_explore_steps)
+                           latent_explore_steps=latent_explore_steps,
+                           motor_explore_prob=motor_explore_prob,
+                           motor_explore_steps=motor_explore_steps)
 
     def model_parameters(self):
         """Every parameter the joint Adam step updates (all but the temperature)."""
@@ -190,14 +199,16 @@ def _find_burn_in(replay_buffer) -> BurnIn | None:
 
 
 def check_latent_exploration(collector) -> None:
-    """Check both recipes' ``collector.latent_explore_prob`` (in [0, 1]) and
-    ``collector.latent_explore_steps`` (an integer >= 1): a
-    :class:`~torchrl_aif.utils.config.ConfigError` naming the key otherwise."""
+    """Check both recipes' ``collector.latent_explore_prob`` and ``motor_explore_prob`` (in
+    [0, 1]) and ``collector.latent_explore_steps`` and ``motor_explore_steps`` (integers
+    >= 1): a :class:`~torchrl_aif.utils.config.ConfigError` naming the key otherwise."""
     c = collector
-    require(finite(c.latent_explore_prob) and 0 <= c.latent_explore_prob <= 1,
-            "collector.latent_explore_prob", c.latent_explore_prob, "a number in [0, 1]")
-    require(isinstance(c.latent_explore_steps, int) and c.latent_explore_steps >= 1,
-            "collector.latent_explore_steps", c.latent_explore_steps, "an integer >= 1")
+    for kind in ("latent", "motor"):
+        prob, steps = getattr(c, f"{kind}_explore_prob"), getattr(c, f"{kind}_explore_steps")
+        require(finite(prob) and 0 <= prob <= 1, f"collector.{kind}_explore_prob", prob,
+                "a number in [0, 1]")
+        require(isinstance(steps, int) and not isinstance(steps, bool) and steps >= 1,
+                f"collector.{kind}_explore_steps", steps, "an integer >= 1")
 
 
 def check_model_weights(model) -> None:

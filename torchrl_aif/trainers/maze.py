@@ -106,6 +106,12 @@ class CollectorConfig:
     # planner's box [-1, 1]^z (modules.LatentExploration; README "Design decisions")
     latent_explore_prob: float = 0.0
     latent_explore_steps: int = 8
+    # exploration in the motor: in this share of the training episodes the actor's action is
+    # replaced for the first motor_explore_steps steps by one action drawn uniformly from the
+    # action box, independent of the actor (modules.MotorExploration; README "Design
+    # decisions")
+    motor_explore_prob: float = 0.0
+    motor_explore_steps: int = 8
 
 
 @dataclass(frozen=True)
