@@ -119,30 +119,39 @@ def test_the_goal_directed_policy_runs_no_discarded_posterior_or_prior_step():
         torch.testing.assert_close(outs[0][key], outs[1][key])
 
 
-def _explore_collect(prob, steps, frames=18, exploration=ExplorationType.RANDOM):
+def _explore_collect(frames=18, exploration=ExplorationType.RANDOM, **explore):
+    """One batch of maze frames (episodes of 6 steps) from an acting policy built with the
+    exploration keywords ``explore`` of :func:`make_acting_policy`."""
     torch.manual_seed(0)
     wm = VariationalRNN.for_pixels(z_dim=4, hidden_size=HIDDEN, embed_size=16, mlp_size=16)
-    policy = make_acting_policy(wm, TanhGaussianActorHead(HIDDEN, 2, 2.0, hidden=(16,)),
-                                latent_explore_prob=prob, latent_explore_steps=steps)
+    actor = TanhGaussianActorHead(HIDDEN, 2, 2.0, hidden=(16,))
+    policy = make_acting_policy(wm, actor, **explore)
     collector = Collector(functools.partial(make_maze_env, layout=dataclasses.replace(
         MazeLayout.paper(), max_steps=6)), policy, frames_per_batch=frames, total_frames=frames,
         exploration_type=exploration, auto_register_policy_transforms=True)
     collector.set_seed(0)
     batch = next(iter(collector))
     collector.shutdown()
-    return wm, batch
+    return policy, actor, batch
+
+
+def _assert_held_for_first_3_steps(x, bound):
+    """``x`` (18 frames, episodes of 6 steps) holds one value inside the box ``[-bound, bound]``
+    for each episode's first 3 steps, a fresh one per episode, and changes on the 4th step."""
+    for start in (0, 6, 12):
+        held = x[start]
+        assert held.abs().max() <= bound
+        for t in (1, 2):
+            assert torch.equal(x[start + t], held)
+        assert not torch.equal(x[start + 3], held)
+    assert not torch.equal(x[0], x[6])
 
 
 def test_latent_exploration_holds_one_box_latent_for_the_first_steps_of_each_episode():
-    wm, batch = _explore_collect(prob=1.0, steps=3)  # three episodes of 6 steps
+    # three episodes of 6 steps
+    _, _, batch = _explore_collect(latent_explore_prob=1.0, latent_explore_steps=3)
     z, prior_loc = batch["z"], batch["prior_loc"]
-    for start in (0, 6, 12):
-        held = z[start]
-        assert held.abs().max() <= 1
-        for t in (1, 2):  # the same latent for the episode's first 3 steps
-            assert torch.equal(z[start + t], held)
-        assert not torch.equal(z[start + 3], held)  # then the habit's own latent again
-    assert not torch.equal(z[0], z[6])  # a fresh latent per episode
+    _assert_held_for_first_3_steps(z, bound=1.0)  # then the habit's own latent again
     # after the held steps z is a sample of the habit's prior, not the box latent
     gap = (z[3] - prior_loc[3]).abs() / batch["prior_scale"][3]
     assert gap.max() < 6
@@ -150,10 +159,11 @@ def test_latent_exploration_holds_one_box_latent_for_the_first_steps_of_each_epi
 
 
 def test_latent_exploration_off_and_in_deterministic_mode_leaves_the_habit_latent():
-    _, batch = _explore_collect(prob=0.0, steps=3)
+    _, _, batch = _explore_collect(latent_explore_prob=0.0, latent_explore_steps=3)
     gap = (batch["z"] - batch["prior_loc"]).abs() / batch["prior_scale"]
     assert gap.max() < 6 and "latent_explore" not in batch.keys()  # no module, no carried key
-    _, batch = _explore_collect(prob=1.0, steps=3, exploration=ExplorationType.DETERMINISTIC)
+    _, _, batch = _explore_collect(exploration=ExplorationType.DETERMINISTIC,
+                                   latent_explore_prob=1.0, latent_explore_steps=3)
     torch.testing.assert_close(batch["z"], batch["prior_loc"])
 
 
@@ -170,34 +180,15 @@ def test_latent_exploration_rejects_bad_settings():
                            latent_explore_prob=0.5)
 
 
-def _motor_collect(prob, steps, frames=18, exploration=ExplorationType.RANDOM):
-    torch.manual_seed(0)
-    wm = VariationalRNN.for_pixels(z_dim=4, hidden_size=HIDDEN, embed_size=16, mlp_size=16)
-    actor = TanhGaussianActorHead(HIDDEN, 2, 2.0, hidden=(16,))
-    policy = make_acting_policy(wm, actor, motor_explore_prob=prob, motor_explore_steps=steps)
-    collector = Collector(functools.partial(make_maze_env, layout=dataclasses.replace(
-        MazeLayout.paper(), max_steps=6)), policy, frames_per_batch=frames, total_frames=frames,
-        exploration_type=exploration, auto_register_policy_transforms=True)
-    collector.set_seed(0)
-    batch = next(iter(collector))
-    collector.shutdown()
-    return policy, actor, batch
-
-
 def test_motor_exploration_holds_one_box_action_for_the_first_steps_and_flags_them():
-    policy, actor, batch = _motor_collect(prob=1.0, steps=3)  # three episodes of 6 steps
+    # three episodes of 6 steps
+    policy, actor, batch = _explore_collect(motor_explore_prob=1.0, motor_explore_steps=3)
     assert policy.stored_keys == ("motor_explored",)
     action, flag = batch["action"], batch["motor_explored"]
     assert flag.shape == (18, 1) and flag.dtype == torch.bool
     assert flag.squeeze(-1).tolist() == [True] * 3 + [False] * 3 + [True] * 3 + [False] * 3 \
         + [True] * 3 + [False] * 3
-    for start in (0, 6, 12):
-        held = action[start]
-        assert held.abs().max() <= 2.0
-        for t in (1, 2):  # the same action for the episode's first 3 steps
-            assert torch.equal(action[start + t], held)
-        assert not torch.equal(action[start + 3], held)  # then the actor's own action again
-    assert not torch.equal(action[0], action[6])  # a fresh action per episode
+    _assert_held_for_first_3_steps(action, bound=2.0)  # then the actor's own action again
     # the unflagged steps are the actor's: high * tanh(mu + sigma * eps) with the stored noise
     with torch.no_grad():
         mu, sigma = actor(batch["feature"])
@@ -209,9 +200,10 @@ def test_motor_exploration_holds_one_box_action_for_the_first_steps_and_flags_th
 
 
 def test_motor_exploration_off_or_deterministic_leaves_the_actor_action_and_flags_nothing():
-    policy, _, batch = _motor_collect(prob=0.0, steps=3)
+    policy, _, batch = _explore_collect(motor_explore_prob=0.0, motor_explore_steps=3)
     assert policy.stored_keys == () and "motor_explored" not in batch.keys()
-    _, actor, batch = _motor_collect(prob=1.0, steps=3, exploration=ExplorationType.DETERMINISTIC)
+    _, actor, batch = _explore_collect(exploration=ExplorationType.DETERMINISTIC,
+                                       motor_explore_prob=1.0, motor_explore_steps=3)
     assert not batch["motor_explored"].any()
     with torch.no_grad():
         torch.testing.assert_close(batch["action"], 2.0 * torch.tanh(actor(batch["feature"])[0]))
