@@ -127,6 +127,10 @@ class ModelConfig:
     # the decoder also predicts x_{t+1} from the latent the stored action was generated
     # from, weight of that NLL (see the module docstring; README "Design decisions")
     acting_predictive_weight: float = 1.0
+    # the actor's actions for latents from the planner's box held to cover the action box
+    # (README "Design decisions"; the maze's model.latent_coverage_*); 0: off
+    latent_coverage_weight: float = 0.0
+    latent_coverage_samples: int = 8
 
 
 @dataclass(frozen=True)
@@ -279,6 +283,8 @@ def make_agent(cfg: Config, obs_dim: int) -> HabitualAgent:
                           consistency_trains_actor=m.consistency_trains_actor,
                           prior_predictive_weight=m.prior_predictive_weight,
                           acting_predictive_weight=m.acting_predictive_weight,
+                          latent_coverage_weight=m.latent_coverage_weight,
+                          latent_coverage_samples=m.latent_coverage_samples,
                           target_entropy=(o.target_entropy if o.target_entropy is not None
                                           else -2.0 * (1.0 - math.log(cfg.env.max_step))))
     agent.loss.rl_weight = o.rl_weight

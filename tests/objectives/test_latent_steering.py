@@ -253,3 +253,73 @@ def test_acting_predictive_nll_leaves_out_the_steps_whose_action_was_motor_explo
     # without a mask the flag alone selects the scored steps
     got = float(agent.loss(_batch().set("motor_explored", flag))["loss_acting_nll"])
     assert got == pytest.approx(float(agent.loss(masked)["loss_acting_nll"]), rel=1e-6)
+
+
+# --- latent coverage ---------------------------------------------------------------------
+
+def test_energy_distance_is_zero_for_one_distribution_and_the_known_value_for_a_point():
+    from torchrl_aif.objectives.sac import energy_distance
+
+    g = torch.Generator().manual_seed(0)
+    u = torch.rand(3000, 2, generator=g) * 2 - 1
+    v = torch.rand(3000, 2, generator=g) * 2 - 1
+    assert abs(float(energy_distance(u, v))) < 0.01
+    # every point at the box's centre against uniform actions on [-1, 1]^2:
+    # 2 E||u|| - E||u - u'|| = 2 * 0.7652 - 1.0429 = 0.4876
+    assert float(energy_distance(torch.zeros(3000, 2), v)) == pytest.approx(0.4876, abs=0.01)
+    # batched along the trailing batch dimensions: one value per batch entry
+    assert energy_distance(torch.zeros(4, 3, 2), torch.ones(5, 3, 2)).shape == (3,)
+    with pytest.raises(ValueError, match="at least 2 points"):
+        energy_distance(torch.zeros(1, 2), v)
+
+
+def test_latent_coverage_is_large_for_an_actor_that_ignores_z_and_trains_actor_and_lstm():
+    agent = _agent(rl_latent="hybrid", latent_coverage_weight=2.0, latent_coverage_samples=64)
+    assert "loss_latent_coverage" in agent.loss.out_keys
+    assert "loss_latent_coverage" not in _agent().loss.out_keys
+    td = _batch()
+    # the untrained actor's output layer starts at zero: every latent gives the action 0
+    torch.manual_seed(0)
+    losses = agent.loss(td.clone())
+    assert float(losses["loss_latent_coverage"].detach()) == pytest.approx(2.0 * 0.4876,
+                                                                          abs=0.1)
+    with torch.no_grad():  # an actor that answers z (a zero output layer passes no gradient)
+        for p in agent.actor.parameters():
+            p.add_(0.3 * torch.randn_like(p))
+    agent.loss(td.clone())["loss_latent_coverage"].backward()
+    wm = agent.world_model
+    for part in (agent.actor, wm.rnn):
+        assert any(p.grad is not None and p.grad.abs().sum() > 0 for p in part.parameters())
+    for part in (wm.prior, wm.posterior, wm.encoder, wm.decoder, agent.qvalue):
+        assert all(p.grad is None or p.grad.abs().sum() == 0 for p in part.parameters()), part
+
+
+def test_minimising_latent_coverage_makes_the_first_action_answer_the_latent():
+    agent = _agent(latent_coverage_weight=1.0, latent_coverage_samples=16)
+    loss, wm = agent.loss, agent.world_model
+    h, c = wm.initial_state((B * T,), torch.device("cpu"))
+    params = list(agent.actor.parameters()) + list(wm.rnn.parameters())
+    opt = torch.optim.Adam(params, lr=3e-3)
+    torch.manual_seed(1)
+    first = float(loss.latent_coverage(h, c))
+    for _ in range(150):
+        opt.zero_grad()
+        loss.latent_coverage(h, c).backward()
+        opt.step()
+    last = float(sum(loss.latent_coverage(h, c) for _ in range(10)) / 10)
+    assert first > 0.4 and last < 0.1, (first, last)
+    with torch.no_grad():  # 256 latents at one state now spread the action over the box
+        z = torch.rand(256, Z) * 2 - 1
+        mu, _ = agent.actor(wm.rnn(z, h[:1].expand(256, H), c[:1].expand(256, H))[0])
+    assert float(torch.tanh(mu).std(0).min()) > 0.4
+
+
+@pytest.mark.parametrize("kwargs, match", [
+    ({"latent_coverage_weight": -1.0}, "latent_coverage_weight"),
+    ({"latent_coverage_weight": float("inf")}, "latent_coverage_weight"),
+    ({"latent_coverage_samples": 1}, "latent_coverage_samples"),
+    ({"latent_coverage_samples": 4.0}, "latent_coverage_samples"),
+])
+def test_latent_coverage_options_are_validated(kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        _agent(**kwargs)

@@ -77,7 +77,8 @@ def test_model_prior_min_scale_reaches_the_prior_and_is_validated():
         _smoke_agent("model.prior_min_scale=0")
 
 
-@pytest.mark.parametrize("weight", ["prior_predictive_weight", "acting_predictive_weight"])
+@pytest.mark.parametrize("weight", ["prior_predictive_weight", "acting_predictive_weight",
+                                    "latent_coverage_weight"])
 def test_model_predictive_weights_reach_the_loss_and_are_validated(weight):
     from torchrl_aif.trainers.maze import ConfigError
 
@@ -85,6 +86,15 @@ def test_model_predictive_weights_reach_the_loss_and_are_validated(weight):
         assert getattr(_smoke_agent(*overrides).loss, weight) == expected
     with pytest.raises(ConfigError, match=rf"model\.{weight}=-1\.0 is out of "):
         _smoke_agent(f"model.{weight}=-1")
+
+
+def test_model_latent_coverage_samples_reach_the_loss_and_are_validated():
+    from torchrl_aif.trainers.maze import ConfigError
+
+    assert _smoke_agent().loss.latent_coverage_samples == 8
+    assert _smoke_agent("model.latent_coverage_samples=16").loss.latent_coverage_samples == 16
+    with pytest.raises(ConfigError, match=r"model\.latent_coverage_samples=1 is out of "):
+        _smoke_agent("model.latent_coverage_samples=1")
 
 
 def test_consistency_warmup_schedules_the_loss_weight_and_is_validated():

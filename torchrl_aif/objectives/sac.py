@@ -17,7 +17,37 @@ from torchrl_aif.modules.sac import QValueHead, TanhGaussianActorHead, ValueHead
 from torchrl_aif.modules.world_model import VariationalRNN
 from torchrl_aif.objectives.free_energy import FreeEnergyLoss, last_valid, masked_mean
 
-__all__ = ["JointWorldModelSACLoss", "SACv1Loss"]
+__all__ = ["JointWorldModelSACLoss", "SACv1Loss", "energy_distance"]
+
+
+def energy_distance(x: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
+    """The energy distance between two samples, along dim 0: ``x [K, *batch, D]`` and
+    ``y [M, *batch, D]`` give ``[*batch]``.
+
+    ``2 E||x - y|| - E||x - x'|| - E||y - y'||`` with the within-sample means over distinct
+    pairs (U-statistics), so it is unbiased for independent draws: its expectation is 0
+    exactly when both samples come from one distribution and positive otherwise (Szekely &
+    Rizzo, 2013); one estimate can be below 0. Differentiable in both (a small constant under
+    the square roots keeps the gradient finite at 0).
+
+    Examples:
+        >>> x = torch.tensor([[0.0], [2.0]])  # two points in 1-D
+        >>> round(float(energy_distance(x, x + 3.0)), 4)  # 2 * (3 + 5 + 1 + 3) / 4 - 2 - 2
+        2.0
+        >>> round(float(energy_distance(x, x.clone())), 4)  # the same points: 2 * 1 - 2 - 2
+        -2.0
+    """
+    def mean_distance(a, b, distinct):
+        d = (a.unsqueeze(0) - b.unsqueeze(1)).pow(2).sum(-1).add(1e-12).sqrt()  # [M, K, *batch]
+        if not distinct:
+            return d.mean((0, 1))
+        n = a.shape[0]
+        return d.sum((0, 1)) / (n * (n - 1))  # the diagonal (each point with itself) is ~0
+    if x.shape[0] < 2 or y.shape[0] < 2:
+        raise ValueError(f"energy_distance needs at least 2 points in each sample along dim 0, "
+                         f"got {x.shape[0]} and {y.shape[0]}")
+    return (2 * mean_distance(x, y, False) - mean_distance(x, x, True)
+            - mean_distance(y, y, True))
 
 
 class SACv1Loss(LossModule):
@@ -94,6 +124,22 @@ class SACv1Loss(LossModule):
 
     def _forward_value_estimator_keys(self, **kwargs) -> None:
         pass  # the bootstrap target is computed here, no value estimator
+
+    def latent_coverage(self, belief_h: torch.Tensor, belief_c: torch.Tensor,
+                        mask: torch.Tensor | None = None) -> torch.Tensor:
+        """The unweighted latent-coverage term at beliefs ``[*batch, H]`` (see the class
+        docstring): the masked mean over states of the energy distance between the actor's
+        unit-box actions for ``latent_coverage_samples`` latents uniform in ``[-1, 1]^z`` and
+        as many uniform actions. Draws from torch's global generator."""
+        wm, actor = self.world_model, self.sac.actor
+        k = self.latent_coverage_samples
+        h, c = belief_h.detach(), belief_c.detach()
+        z = torch.rand(k, *h.shape[:-1], wm.z_dim, device=h.device, dtype=h.dtype) * 2 - 1
+        feature = wm.rnn(z, h.expand(k, *h.shape), c.expand(k, *c.shape))[0]
+        mu, _ = actor(feature)
+        action = torch.tanh(mu)  # [k, *batch, A] in the unit box
+        uniform = torch.rand_like(action) * 2 - 1
+        return masked_mean(energy_distance(action, uniform), mask)
 
     def forward(self, tensordict: TensorDictBase) -> TensorDict:
         keys = self.tensor_keys
@@ -199,6 +245,17 @@ class JointWorldModelSACLoss(LossModule):
       ``motor_explored`` (:class:`~torchrl_aif.modules.MotorExploration`: the action was drawn
       from the action box, not generated from the stored latent) are left out of this term;
       without the key in the batch every valid step is scored.
+    - ``latent_coverage_weight > 0``: adds ``loss_latent_coverage``, that weight times the
+      :func:`energy_distance` between the actor's deterministic actions (in the unit box,
+      ``tanh(mu)``) on ``LSTM(z, h_{t-1})`` for ``latent_coverage_samples`` latents ``z``
+      drawn uniformly from the planner's box ``[-1, 1]^z`` at each replayed belief, and as
+      many actions drawn uniformly from the action box. It is 0 (in expectation) when a
+      latent drawn from the planner's box sends the actor anywhere in the action box with
+      equal chance, and about 0.49 for a 2-D action that ignores ``z``: the term keeps every
+      move reachable through ``z`` at every state, against the RL loss, for which a latent is
+      noise. The habit acts on prior samples, a small part of the box, so the term leaves the
+      habit's own moves to RL. It never sees the goal. Gradients reach the actor and the
+      LSTM; the beliefs are constants here.
 
     Tensordict keys (change them with :meth:`set_keys`; the free-energy loss follows):
     ``observation``, ``action``, ``reward`` and ``terminated`` (read under ``"next"``),
@@ -236,7 +293,8 @@ class JointWorldModelSACLoss(LossModule):
                  rl_latent: str = "prior", consistency_weight: float = 0.0,
                  score_last_next: bool = False, z_key="z",
                  consistency_trains_actor: bool = True, prior_predictive_weight: float = 0.0,
-                 acting_predictive_weight: float = 0.0):
+                 acting_predictive_weight: float = 0.0, latent_coverage_weight: float = 0.0,
+                 latent_coverage_samples: int = 8):
         super().__init__()
         if rl_latent not in ("prior", "acting", "hybrid"):
             raise ValueError(f"rl_latent must be 'prior', 'acting' or 'hybrid', got "
@@ -250,8 +308,17 @@ class JointWorldModelSACLoss(LossModule):
         if not (acting_predictive_weight >= 0 and math.isfinite(acting_predictive_weight)):
             raise ValueError(f"acting_predictive_weight must be finite and >= 0, got "
                              f"{acting_predictive_weight}")
+        if not (latent_coverage_weight >= 0 and math.isfinite(latent_coverage_weight)):
+            raise ValueError(f"latent_coverage_weight must be finite and >= 0, got "
+                             f"{latent_coverage_weight}")
+        if isinstance(latent_coverage_samples, bool) or not isinstance(
+                latent_coverage_samples, int) or latent_coverage_samples < 2:
+            raise ValueError(f"latent_coverage_samples must be an integer >= 2, got "
+                             f"{latent_coverage_samples!r}")
         self.world_model = world_model
         self.sac = sac
+        self.latent_coverage_weight = float(latent_coverage_weight)
+        self.latent_coverage_samples = latent_coverage_samples
         self.prior_predictive_weight = float(prior_predictive_weight)
         self.acting_predictive_weight = float(acting_predictive_weight)
         self.free_energy = FreeEnergyLoss(world_model, kl_weight,
@@ -281,7 +348,8 @@ class JointWorldModelSACLoss(LossModule):
     def out_keys(self) -> list[str]:
         extra = (["loss_consistency"] if self.consistency_weight > 0 else []) + (
             ["loss_prior_nll"] if self.prior_predictive_weight > 0 else []) + (
-            ["loss_acting_nll"] if self.acting_predictive_weight > 0 else [])
+            ["loss_acting_nll"] if self.acting_predictive_weight > 0 else []) + (
+            ["loss_latent_coverage"] if self.latent_coverage_weight > 0 else [])
         return self.free_energy.out_keys + self.sac.out_keys + extra
 
     def _forward_value_estimator_keys(self, **kwargs) -> None:
@@ -332,6 +400,22 @@ class JointWorldModelSACLoss(LossModule):
     def rl_features(self, belief_h, belief_c):
         h, _, _, _, _ = self.world_model.prior_step(belief_h, belief_c, sample=self.sample)
         return h
+
+    def latent_coverage(self, belief_h: torch.Tensor, belief_c: torch.Tensor,
+                        mask: torch.Tensor | None = None) -> torch.Tensor:
+        """The unweighted latent-coverage term at beliefs ``[*batch, H]`` (see the class
+        docstring): the masked mean over states of the energy distance between the actor's
+        unit-box actions for ``latent_coverage_samples`` latents uniform in ``[-1, 1]^z`` and
+        as many uniform actions. Draws from torch's global generator."""
+        wm, actor = self.world_model, self.sac.actor
+        k = self.latent_coverage_samples
+        h, c = belief_h.detach(), belief_c.detach()
+        z = torch.rand(k, *h.shape[:-1], wm.z_dim, device=h.device, dtype=h.dtype) * 2 - 1
+        feature = wm.rnn(z, h.expand(k, *h.shape), c.expand(k, *c.shape))[0]
+        mu, _ = actor(feature)
+        action = torch.tanh(mu)  # [k, *batch, A] in the unit box
+        uniform = torch.rand_like(action) * 2 - 1
+        return masked_mean(energy_distance(action, uniform), mask)
 
     def forward(self, tensordict: TensorDictBase) -> TensorDict:
         keys = self.tensor_keys
@@ -410,6 +494,9 @@ class JointWorldModelSACLoss(LossModule):
                 scored = kept if mask is None else mask.to(torch.bool) & kept
             out.set("loss_acting_nll",
                     self.acting_predictive_weight * masked_mean(nll, scored))
+        if self.latent_coverage_weight > 0:
+            out.set("loss_latent_coverage",
+                    self.latent_coverage_weight * self.latent_coverage(bh, bc, mask))
         return out
 
     @staticmethod

@@ -38,7 +38,8 @@ class HabitualAgent(nn.Module):
         target_entropy (float | "auto"): the temperature's target entropy, in nats of the
             scaled action; ``"auto"`` is SAC's ``-|A|``.
         rl_latent, consistency_weight, score_last_next, consistency_trains_actor,
-        prior_predictive_weight, acting_predictive_weight: the
+        prior_predictive_weight, acting_predictive_weight, latent_coverage_weight,
+        latent_coverage_samples: the
             latent-steering options of
             :class:`~torchrl_aif.objectives.JointWorldModelSACLoss` (defaults: the original
             method).
@@ -50,7 +51,8 @@ class HabitualAgent(nn.Module):
                  rl_latent: str = "prior", consistency_weight: float = 0.0,
                  score_last_next: bool = False, consistency_trains_actor: bool = True,
                  target_entropy="auto", prior_predictive_weight: float = 0.0,
-                 acting_predictive_weight: float = 0.0):
+                 acting_predictive_weight: float = 0.0, latent_coverage_weight: float = 0.0,
+                 latent_coverage_samples: int = 8):
         super().__init__()
         feat = world_model.hidden_size
         self.world_model = world_model
@@ -65,7 +67,9 @@ class HabitualAgent(nn.Module):
                                            score_last_next=score_last_next,
                                            consistency_trains_actor=consistency_trains_actor,
                                            prior_predictive_weight=prior_predictive_weight,
-                                           acting_predictive_weight=acting_predictive_weight)
+                                           acting_predictive_weight=acting_predictive_weight,
+                                           latent_coverage_weight=latent_coverage_weight,
+                                           latent_coverage_samples=latent_coverage_samples)
         self.ou_theta = ou_theta
 
     def policy(self, planner=None, latent_explore_prob: float = 0.0,
@@ -214,7 +218,7 @@ def check_latent_exploration(collector) -> None:
 def check_model_weights(model) -> None:
     """Check the loss weights both recipes' ``model`` sections share (``consistency_weight``,
     its warm-up, ``prior_min_scale``, ``prior_predictive_weight``,
-    ``acting_predictive_weight``): a
+    ``acting_predictive_weight``, ``latent_coverage_weight`` and its samples): a
     :class:`~torchrl_aif.utils.config.ConfigError` naming the key and its range otherwise."""
     m = model
     require(finite(m.consistency_weight) and m.consistency_weight >= 0,
@@ -230,3 +234,8 @@ def check_model_weights(model) -> None:
             "model.prior_predictive_weight", m.prior_predictive_weight, "a finite number >= 0")
     require(finite(m.acting_predictive_weight) and m.acting_predictive_weight >= 0,
             "model.acting_predictive_weight", m.acting_predictive_weight, "a finite number >= 0")
+    require(finite(m.latent_coverage_weight) and m.latent_coverage_weight >= 0,
+            "model.latent_coverage_weight", m.latent_coverage_weight, "a finite number >= 0")
+    require(isinstance(m.latent_coverage_samples, int) and not isinstance(
+        m.latent_coverage_samples, bool) and m.latent_coverage_samples >= 2,
+            "model.latent_coverage_samples", m.latent_coverage_samples, "an integer >= 2")

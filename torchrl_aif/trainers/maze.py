@@ -73,6 +73,10 @@ class ModelConfig:
     # the decoder also predicts x_{t+1} from the latent the stored action was generated
     # from, weight of that NLL; 0: off (README "Design decisions")
     acting_predictive_weight: float = 0.0
+    # the actor's actions for latents drawn from the planner's box are held to cover the
+    # action box (an energy distance to uniform actions), weight and latents per state; 0: off
+    latent_coverage_weight: float = 0.0
+    latent_coverage_samples: int = 8
 
 
 @dataclass(frozen=True)
@@ -292,6 +296,8 @@ def make_agent(cfg: Config, env) -> HabitualAgent:
                          consistency_trains_actor=m.consistency_trains_actor,
                          prior_predictive_weight=m.prior_predictive_weight,
                          acting_predictive_weight=m.acting_predictive_weight,
+                         latent_coverage_weight=m.latent_coverage_weight,
+                         latent_coverage_samples=m.latent_coverage_samples,
                          target_entropy="auto" if o.target_entropy is None
                          else o.target_entropy).to(cfg.device)
 
