@@ -125,22 +125,6 @@ class SACv1Loss(LossModule):
     def _forward_value_estimator_keys(self, **kwargs) -> None:
         pass  # the bootstrap target is computed here, no value estimator
 
-    def latent_coverage(self, belief_h: torch.Tensor, belief_c: torch.Tensor,
-                        mask: torch.Tensor | None = None) -> torch.Tensor:
-        """The unweighted latent-coverage term at beliefs ``[*batch, H]`` (see the class
-        docstring): the masked mean over states of the energy distance between the actor's
-        unit-box actions for ``latent_coverage_samples`` latents uniform in ``[-1, 1]^z`` and
-        as many uniform actions. Draws from torch's global generator."""
-        wm, actor = self.world_model, self.sac.actor
-        k = self.latent_coverage_samples
-        h, c = belief_h.detach(), belief_c.detach()
-        z = torch.rand(k, *h.shape[:-1], wm.z_dim, device=h.device, dtype=h.dtype) * 2 - 1
-        feature = wm.rnn(z, h.expand(k, *h.shape), c.expand(k, *c.shape))[0]
-        mu, _ = actor(feature)
-        action = torch.tanh(mu)  # [k, *batch, A] in the unit box
-        uniform = torch.rand_like(action) * 2 - 1
-        return masked_mean(energy_distance(action, uniform), mask)
-
     def forward(self, tensordict: TensorDictBase) -> TensorDict:
         keys = self.tensor_keys
 
