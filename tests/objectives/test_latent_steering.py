@@ -323,3 +323,14 @@ def test_minimising_latent_coverage_makes_the_first_action_answer_the_latent():
 def test_latent_coverage_options_are_validated(kwargs, match):
     with pytest.raises(ValueError, match=match):
         _agent(**kwargs)
+
+
+def test_latent_coverage_is_the_same_with_and_without_the_shared_lstm_half():
+    agent = _agent(latent_coverage_weight=1.0, latent_coverage_samples=4)
+    h, c = torch.randn(B, T, H), torch.randn(B, T, H)
+    values = []
+    for share in (True, False):
+        agent.loss.share_state_steps = share
+        torch.manual_seed(5)
+        values.append(float(agent.loss.latent_coverage(h, c)))
+    assert values[0] == pytest.approx(values[1], rel=1e-5)

@@ -169,9 +169,12 @@ class StepsFrom:
         return prior
 
     def rnn(self, z: torch.Tensor):
+        """``LSTM(z, (h, c))``; ``z [*extra, *batch, z_dim]`` may carry leading dimensions
+        that ``(h, c)`` broadcast over (several latents stepped from each state)."""
         cell = self._cell
         if cell is None:
-            return self.world_model.rnn(z, self.h, self.c)
+            shape = (*z.shape[:-1], self.h.shape[-1])
+            return self.world_model.rnn(z, self.h.expand(shape), self.c.expand(shape))
         gates_h = self._gates_h
         if gates_h is None:
             gates_h = F.linear(self.h, cell.weight_hh, cell.bias_hh)

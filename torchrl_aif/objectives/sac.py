@@ -283,18 +283,12 @@ class JointWorldModelSACLoss(LossModule):
         if rl_latent not in ("prior", "acting", "hybrid"):
             raise ValueError(f"rl_latent must be 'prior', 'acting' or 'hybrid', got "
                              f"{rl_latent!r}")
-        if not (consistency_weight >= 0 and math.isfinite(consistency_weight)):
-            raise ValueError(f"consistency_weight must be finite and >= 0, got "
-                             f"{consistency_weight}")
-        if not (prior_predictive_weight >= 0 and math.isfinite(prior_predictive_weight)):
-            raise ValueError(f"prior_predictive_weight must be finite and >= 0, got "
-                             f"{prior_predictive_weight}")
-        if not (acting_predictive_weight >= 0 and math.isfinite(acting_predictive_weight)):
-            raise ValueError(f"acting_predictive_weight must be finite and >= 0, got "
-                             f"{acting_predictive_weight}")
-        if not (latent_coverage_weight >= 0 and math.isfinite(latent_coverage_weight)):
-            raise ValueError(f"latent_coverage_weight must be finite and >= 0, got "
-                             f"{latent_coverage_weight}")
+        for name, weight in (("consistency_weight", consistency_weight),
+                             ("prior_predictive_weight", prior_predictive_weight),
+                             ("acting_predictive_weight", acting_predictive_weight),
+                             ("latent_coverage_weight", latent_coverage_weight)):
+            if not (weight >= 0 and math.isfinite(weight)):
+                raise ValueError(f"{name} must be finite and >= 0, got {weight}")
         if isinstance(latent_coverage_samples, bool) or not isinstance(
                 latent_coverage_samples, int) or latent_coverage_samples < 2:
             raise ValueError(f"latent_coverage_samples must be an integer >= 2, got "
@@ -395,7 +389,8 @@ class JointWorldModelSACLoss(LossModule):
         k = self.latent_coverage_samples
         h, c = belief_h.detach(), belief_c.detach()
         z = torch.rand(k, *h.shape[:-1], wm.z_dim, device=h.device, dtype=h.dtype) * 2 - 1
-        feature = wm.rnn(z, h.expand(k, *h.shape), c.expand(k, *c.shape))[0]
+        # the LSTM gates' recurrent half is computed once per belief for its k latents
+        feature = wm.steps_from(h, c, share=self.share_state_steps).rnn(z)[0]
         mu, _ = actor(feature)
         action = torch.tanh(mu)  # [k, *batch, A] in the unit box
         uniform = torch.rand_like(action) * 2 - 1
