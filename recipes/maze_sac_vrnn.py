@@ -123,7 +123,8 @@ def run(cfg: Config, run_dir: Path) -> dict:
         capacity, cfg.replay.num_slices, cfg.replay.slice_len,
         scratch_dir=str(run_dir / "replay_storage") if cfg.replay.on_disk else None)
     updater = JointUpdater(agent, replay_buffer, lr=cfg.optim.lr, alpha_lr=cfg.optim.alpha_lr,
-                           max_grad_norm=cfg.optim.max_grad_norm, device=cfg.device)
+                           max_grad_norm=cfg.optim.max_grad_norm, device=cfg.device,
+                           recent_episodes=cfg.model.acting_predictive_recent_episodes)
 
     # --- resume from the last checkpoint ------------------------------------------------------
     checkpoints = CheckpointManager(run_dir)

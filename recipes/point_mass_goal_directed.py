@@ -127,6 +127,8 @@ class ModelConfig:
     # the decoder also predicts x_{t+1} from the latent the stored action was generated
     # from, weight of that NLL (see the module docstring; README "Design decisions")
     acting_predictive_weight: float = 1.0
+    # that NLL only on the replay buffer's newest episodes (how many; 0: every episode held)
+    acting_predictive_recent_episodes: int = 0
     # the actor's actions for latents from the planner's box held to cover the action box
     # (README "Design decisions"; the maze's model.latent_coverage_*); 0: off
     latent_coverage_weight: float = 0.0
@@ -358,7 +360,8 @@ def train(cfg: Config, agent: HabitualAgent, history: list[dict]) -> dict:
         replay_capacity(cfg.replay.max_episodes, cfg.env.max_steps), cfg.replay.num_slices,
         cfg.replay.slice_len)
     updater = JointUpdater(agent, replay_buffer, lr=cfg.optim.lr, alpha_lr=cfg.optim.alpha_lr,
-                           max_grad_norm=cfg.optim.max_grad_norm)
+                           max_grad_norm=cfg.optim.max_grad_norm,
+                           recent_episodes=cfg.model.acting_predictive_recent_episodes)
     collector = Collector(functools.partial(make_env, cfg, cfg.seed + 1, train=True), train_policy,
                           frames_per_batch=c.frames_per_batch, total_frames=c.total_frames,
                           auto_register_policy_transforms=True)  # appends the primer

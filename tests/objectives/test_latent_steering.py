@@ -255,6 +255,32 @@ def test_acting_predictive_nll_leaves_out_the_steps_whose_action_was_motor_explo
     assert got == pytest.approx(float(agent.loss(masked)["loss_acting_nll"]), rel=1e-6)
 
 
+
+def test_acting_predictive_nll_scores_only_the_steps_marked_recent():
+    agent = _agent(rl_latent="hybrid", acting_predictive_weight=0.5)
+    agent.loss.sample = False
+    td = _batch(mask=torch.ones(B, T, dtype=torch.bool))
+    recent = torch.zeros(B, T, dtype=torch.bool)
+    recent[1:] = True  # the first slice is from an old episode
+    flagged = td.clone().set("recent", recent)
+    masked = td.clone().set(("collector", "mask"), recent)
+    got = float(agent.loss(flagged)["loss_acting_nll"])
+    assert got == pytest.approx(float(agent.loss(masked)["loss_acting_nll"]), rel=1e-6)
+    assert got != pytest.approx(float(agent.loss(td.clone())["loss_acting_nll"]), rel=1e-6)
+    # the old slice's next frames no longer matter to the term; a recent slice's do
+    for row, matters in ((0, False), (1, True)):
+        changed = flagged.clone()
+        changed["next", "observation"][row] = 255 - changed["next", "observation"][row]
+        value = float(agent.loss(changed)["loss_acting_nll"])
+        assert (value != pytest.approx(got, rel=1e-6)) is matters, row
+    # with motor-explored steps as well, a step is scored only when recent and not explored
+    explored = torch.zeros(B, T, 1, dtype=torch.bool)
+    explored[:, :2] = True
+    both = flagged.clone().set("motor_explored", explored)
+    only = td.clone().set(("collector", "mask"), recent & ~explored.squeeze(-1))
+    assert float(agent.loss(both)["loss_acting_nll"]) == pytest.approx(
+        float(agent.loss(only)["loss_acting_nll"]), rel=1e-6)
+
 # --- latent coverage ---------------------------------------------------------------------
 
 def test_energy_distance_is_zero_for_one_distribution_and_the_known_value_for_a_point():

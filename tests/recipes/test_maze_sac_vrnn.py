@@ -88,6 +88,21 @@ def test_model_predictive_weights_reach_the_loss_and_are_validated(weight):
         _smoke_agent(f"model.{weight}=-1")
 
 
+
+def test_model_acting_predictive_recent_episodes_is_validated():
+    from torchrl_aif.trainers.maze import ConfigError, parse_config, validate_config
+
+    assert parse_config(["preset=smoke"]).model.acting_predictive_recent_episodes == 0
+    cfg = validate_config(parse_config(["preset=smoke", "model.acting_predictive_weight=1",
+                                        "model.acting_predictive_recent_episodes=500"]))
+    assert cfg.model.acting_predictive_recent_episodes == 500
+    key = r"model\.acting_predictive_recent_episodes"
+    with pytest.raises(ConfigError, match=key + r"=-1 is out of range"):
+        validate_config(parse_config(["preset=smoke", "model.acting_predictive_weight=1",
+                                      "model.acting_predictive_recent_episodes=-1"]))
+    with pytest.raises(ConfigError, match=key + r"=5 .*acting_predictive_weight is 0"):
+        validate_config(parse_config(["preset=smoke", "model.acting_predictive_recent_episodes=5"]))
+
 def test_model_latent_coverage_samples_reach_the_loss_and_are_validated():
     from torchrl_aif.trainers.maze import ConfigError
 
@@ -366,7 +381,8 @@ def test_a_run_resumed_with_motor_exploration_stores_its_flag_and_bad_values_nam
     # continued with held box actions in every episode: the older frames get the flag False
     out = _run(f"resume={run_dir}", "collector.total_frames=240", "progress=false",
                "collector.motor_explore_prob=1", "collector.motor_explore_steps=4",
-               "model.rl_latent=hybrid", "model.acting_predictive_weight=1")
+               "model.rl_latent=hybrid", "model.acting_predictive_weight=1",
+               "model.acting_predictive_recent_episodes=3")
     assert out.returncode == 0, out.stderr[-3000:]
     assert "get ['motor_explored'] = False" in out.stdout
     _, ckpt = _state(run_dir)

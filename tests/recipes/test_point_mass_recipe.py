@@ -71,6 +71,16 @@ def test_model_predictive_weights_reach_the_loss_and_are_validated(weight):
         recipe.parse_config([f"model.{weight}=nan"])
 
 
+
+def test_acting_predictive_recent_episodes_is_parsed_and_validated():
+    recipe = _recipe()
+    assert recipe.parse_config([]).model.acting_predictive_recent_episodes == 0
+    cfg = recipe.parse_config(["model.acting_predictive_recent_episodes=200"])
+    assert cfg.model.acting_predictive_recent_episodes == 200
+    with pytest.raises(recipe.ConfigError,
+                       match=r"model\.acting_predictive_recent_episodes=-2 is out of range"):
+        recipe.parse_config(["model.acting_predictive_recent_episodes=-2"])
+
 def test_consistency_warmup_keys_are_parsed_and_validated():
     import pytest
 

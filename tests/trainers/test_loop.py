@@ -149,3 +149,24 @@ def test_the_updater_puts_the_burn_in_on_the_buffer_so_sampling_is_rb_sample():
     batch = rb.sample()
     assert batch.get("h").shape == (2, 4, 16)
     assert updater.burn_in.burned_rows + int((batch["step_count"][:, 0] == 0).sum()) > 0
+
+
+def test_recent_episodes_marks_the_sampled_steps_of_the_buffers_newest_episodes():
+    agent, rb, _, collector = _parts(total_frames=120)
+    trainer = JointTrainer(collector, rb, JointUpdater(agent, rb), total_frames=120,
+                           random_frames=120, update_every=3)  # fill the buffer, no update
+    trainer.train()
+    collector.shutdown()
+    ids = rb.storage._storage.get(("collector", "traj_ids"))[:len(rb)]
+    newest = int(ids.max())
+    assert newest >= 5  # 120 frames of 20-step episodes
+    updater = JointUpdater(agent, rb, recent_episodes=2)
+    assert updater.newest_trajectory() == newest
+    assert updater.recent(torch.tensor([newest, newest - 1, newest - 2, 0])).tolist() == [
+        True, True, False, False]
+    batch = updater.sample()
+    assert torch.equal(batch["recent"], batch["collector", "traj_ids"] > newest - 2)
+    assert "recent" not in JointUpdater(agent, rb).sample().keys()
+    for bad in (-1, 1.5, True):
+        with pytest.raises(ValueError, match="recent_episodes must be an integer >= 0"):
+            JointUpdater(agent, rb, recent_episodes=bad)

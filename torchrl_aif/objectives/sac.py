@@ -228,7 +228,10 @@ class JointWorldModelSACLoss(LossModule):
       posterior and the encoder; the stored latent is data. Steps marked ``True`` under
       ``motor_explored`` (:class:`~torchrl_aif.modules.MotorExploration`: the action was drawn
       from the action box, not generated from the stored latent) are left out of this term;
-      without the key in the batch every valid step is scored.
+      without the key in the batch every valid step is scored. Steps marked ``False`` under
+      ``recent`` are left out too: :class:`~torchrl_aif.trainers.JointUpdater`'s
+      ``recent_episodes`` marks the steps of the buffer's newest episodes, so the term follows
+      the actor as it is now rather than every actor the buffer has seen.
     - ``latent_coverage_weight > 0``: adds ``loss_latent_coverage``, that weight times the
       :func:`energy_distance` between the actor's deterministic actions (in the unit box,
       ``tanh(mu)``) on ``LSTM(z, h_{t-1})`` for ``latent_coverage_samples`` latents ``z``
@@ -243,7 +246,7 @@ class JointWorldModelSACLoss(LossModule):
 
     Tensordict keys (change them with :meth:`set_keys`; the free-energy loss follows):
     ``observation``, ``action``, ``reward`` and ``terminated`` (read under ``"next"``),
-    ``mask``, ``z`` (the acting latent), ``motor_explored`` (optional), ``state_h`` /
+    ``mask``, ``z`` (the acting latent), ``motor_explored`` and ``recent`` (optional), ``state_h`` /
     ``state_c`` (the carried state at each slice's first frame, written by the burn-in),
     ``belief_h`` / ``belief_c`` (where the filtered states are written). The ``*_key``
     arguments set the same keys.
@@ -265,6 +268,7 @@ class JointWorldModelSACLoss(LossModule):
         belief_c: NestedKey = "belief_c"
         next_embedding: NestedKey = "next_embedding"
         motor_explored: NestedKey = "motor_explored"
+        recent: NestedKey = "recent"
 
     default_keys = _AcceptedKeys
     #: the keys the free-energy loss shares with this loss
@@ -468,9 +472,13 @@ class JointWorldModelSACLoss(LossModule):
             nll = -wm.decoder.log_prob(wm.decoder(acting_feature), next_obs)
             scored = mask
             explored = tensordict.get(keys.motor_explored, None)
-            if explored is not None:  # held box actions: not generated from the stored z
-                kept = ~explored.reshape(nll.shape).to(torch.bool)
-                scored = kept if mask is None else mask.to(torch.bool) & kept
+            recent = tensordict.get(keys.recent, None)
+            for flag, keep_where in ((explored, False), (recent, True)):
+                # held box actions are not generated from the stored z; old episodes show
+                # what an earlier actor did with it
+                if flag is not None:
+                    kept = flag.reshape(nll.shape).to(torch.bool) == keep_where
+                    scored = kept if scored is None else scored.to(torch.bool) & kept
             out.set("loss_acting_nll",
                     self.acting_predictive_weight * masked_mean(nll, scored))
         if self.latent_coverage_weight > 0:

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import torch
 from tensordict import TensorDictBase
+from tensordict.utils import NestedKey
 from torch import nn
 from torchrl.data import TensorDictReplayBuffer
 
@@ -120,11 +121,26 @@ class JointUpdater:
     ``fused=True`` (default) runs the joint Adam step as one fused kernel (``torch.optim.Adam(
     fused=True)``, CPU and CUDA): the same update up to float rounding, 3.9 against 12.1 ms per
     step for the maze model's 1.6M parameters on one CPU thread (README, Performance).
+
+    ``recent_episodes > 0`` marks each sampled step with ``recent_key`` (``[B, T]`` bool): True
+    for the steps of the buffer's newest ``recent_episodes`` episodes, by trajectory id
+    (``traj_key``, increasing over a run and its resumes). The loss's acting prediction scores
+    only those (:class:`~torchrl_aif.objectives.JointWorldModelSACLoss`: the decoder learns
+    what the actor does with a latent from the actor's recent behaviour, not from a buffer
+    that can hold every episode since the run began). A batch passed to :meth:`step` is used
+    as given.
     """
 
     def __init__(self, agent: HabitualAgent, replay_buffer: TensorDictReplayBuffer,
                  lr: float = 3e-4, alpha_lr: float = 3e-4, max_grad_norm: float | None = 100.0,
-                 device: str | torch.device = "cpu", fused: bool = True):
+                 device: str | torch.device = "cpu", fused: bool = True,
+                 recent_episodes: int = 0, recent_key: NestedKey = "recent",
+                 traj_key: NestedKey = ("collector", "traj_ids")):
+        if isinstance(recent_episodes, bool) or not isinstance(recent_episodes, int) or \
+                recent_episodes < 0:
+            raise ValueError(f"recent_episodes must be an integer >= 0, got {recent_episodes!r}")
+        self.recent_episodes = recent_episodes
+        self.recent_key, self.traj_key = recent_key, traj_key
         self.agent = agent
         self.replay_buffer = replay_buffer
         self.burn_in = _find_burn_in(replay_buffer)
@@ -155,7 +171,20 @@ class JointUpdater:
         batch = self.replay_buffer.sample()
         if self._burn_in_on_sample:
             batch = self.burn_in(batch)
+        if self.recent_episodes:
+            batch.set(self.recent_key, self.recent(batch.get(self.traj_key)))
         return batch.to(self.device)
+
+    def newest_trajectory(self) -> int:
+        """The largest trajectory id in the replay buffer's filled part."""
+        storage = self.replay_buffer.storage
+        ids = storage._storage.get(self.traj_key)[:len(storage)]
+        return int(ids.max())
+
+    def recent(self, traj_ids: torch.Tensor) -> torch.Tensor:
+        """True where ``traj_ids`` belong to the buffer's newest ``recent_episodes``
+        episodes."""
+        return traj_ids > self.newest_trajectory() - self.recent_episodes
 
     def step(self, batch: TensorDictBase | None = None) -> dict[str, float]:
         batch = self.sample() if batch is None else batch
@@ -218,7 +247,8 @@ def check_latent_exploration(collector) -> None:
 def check_model_weights(model) -> None:
     """Check the loss weights both recipes' ``model`` sections share (``consistency_weight``,
     its warm-up, ``prior_min_scale``, ``prior_predictive_weight``,
-    ``acting_predictive_weight``, ``latent_coverage_weight`` and its samples): a
+    ``acting_predictive_weight`` and its recent episodes, ``latent_coverage_weight`` and its
+    samples): a
     :class:`~torchrl_aif.utils.config.ConfigError` naming the key and its range otherwise."""
     m = model
     require(finite(m.consistency_weight) and m.consistency_weight >= 0,
@@ -236,6 +266,12 @@ def check_model_weights(model) -> None:
             "model.acting_predictive_weight", m.acting_predictive_weight, "a finite number >= 0")
     require(finite(m.latent_coverage_weight) and m.latent_coverage_weight >= 0,
             "model.latent_coverage_weight", m.latent_coverage_weight, "a finite number >= 0")
+    recent = m.acting_predictive_recent_episodes
+    require(isinstance(recent, int) and not isinstance(recent, bool) and recent >= 0,
+            "model.acting_predictive_recent_episodes", recent, "an integer >= 0")
+    require(recent == 0 or m.acting_predictive_weight > 0,
+            "model.acting_predictive_recent_episodes", recent,
+            "0 while model.acting_predictive_weight is 0 (it selects that term's episodes)")
     require(isinstance(m.latent_coverage_samples, int) and not isinstance(
         m.latent_coverage_samples, bool) and m.latent_coverage_samples >= 2,
             "model.latent_coverage_samples", m.latent_coverage_samples, "an integer >= 2")

@@ -73,6 +73,8 @@ class ModelConfig:
     # the decoder also predicts x_{t+1} from the latent the stored action was generated
     # from, weight of that NLL; 0: off (README "Design decisions")
     acting_predictive_weight: float = 0.0
+    # that NLL only on the replay buffer's newest episodes (how many; 0: every episode held)
+    acting_predictive_recent_episodes: int = 0
     # the actor's actions for latents drawn from the planner's box are held to cover the
     # action box (an energy distance to uniform actions), weight and latents per state; 0: off
     latent_coverage_weight: float = 0.0
