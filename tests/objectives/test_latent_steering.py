@@ -255,7 +255,6 @@ def test_acting_predictive_nll_leaves_out_the_steps_whose_action_was_motor_explo
     assert got == pytest.approx(float(agent.loss(masked)["loss_acting_nll"]), rel=1e-6)
 
 
-
 def test_acting_predictive_nll_scores_only_the_steps_marked_recent():
     agent = _agent(rl_latent="hybrid", acting_predictive_weight=0.5)
     agent.loss.sample = False
@@ -280,6 +279,7 @@ def test_acting_predictive_nll_scores_only_the_steps_marked_recent():
     only = td.clone().set(("collector", "mask"), recent & ~explored.squeeze(-1))
     assert float(agent.loss(both)["loss_acting_nll"]) == pytest.approx(
         float(agent.loss(only)["loss_acting_nll"]), rel=1e-6)
+
 
 # --- latent coverage ---------------------------------------------------------------------
 

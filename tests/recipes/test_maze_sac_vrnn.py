@@ -88,7 +88,6 @@ def test_model_predictive_weights_reach_the_loss_and_are_validated(weight):
         _smoke_agent(f"model.{weight}=-1")
 
 
-
 def test_model_acting_predictive_recent_episodes_is_validated():
     from torchrl_aif.trainers.maze import ConfigError, parse_config, validate_config
 
@@ -102,6 +101,7 @@ def test_model_acting_predictive_recent_episodes_is_validated():
                                       "model.acting_predictive_recent_episodes=-1"]))
     with pytest.raises(ConfigError, match=key + r"=5 .*acting_predictive_weight is 0"):
         validate_config(parse_config(["preset=smoke", "model.acting_predictive_recent_episodes=5"]))
+
 
 def test_model_latent_coverage_samples_reach_the_loss_and_are_validated():
     from torchrl_aif.trainers.maze import ConfigError

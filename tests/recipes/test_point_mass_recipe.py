@@ -71,7 +71,6 @@ def test_model_predictive_weights_reach_the_loss_and_are_validated(weight):
         recipe.parse_config([f"model.{weight}=nan"])
 
 
-
 def test_acting_predictive_recent_episodes_is_parsed_and_validated():
     recipe = _recipe()
     assert recipe.parse_config([]).model.acting_predictive_recent_episodes == 0

@@ -248,8 +248,8 @@ def check_model_weights(model) -> None:
     """Check the loss weights both recipes' ``model`` sections share (``consistency_weight``,
     its warm-up, ``prior_min_scale``, ``prior_predictive_weight``,
     ``acting_predictive_weight`` and its recent episodes, ``latent_coverage_weight`` and its
-    samples): a
-    :class:`~torchrl_aif.utils.config.ConfigError` naming the key and its range otherwise."""
+    samples): a :class:`~torchrl_aif.utils.config.ConfigError` naming the key and its range
+    otherwise."""
     m = model
     require(finite(m.consistency_weight) and m.consistency_weight >= 0,
             "model.consistency_weight", m.consistency_weight, "a finite number >= 0")
