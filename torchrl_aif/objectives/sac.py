@@ -243,6 +243,19 @@ class JointWorldModelSACLoss(LossModule):
       noise. The habit acts on prior samples, a small part of the box, so the term leaves the
       habit's own moves to RL. It never sees the goal. Gradients reach the actor and the
       LSTM; the beliefs are constants here.
+    - ``latent_agreement_weight > 0``: adds ``loss_latent_agreement``, that weight times the
+      squared distance (in the unit action box, as the consistency term) between the actor's
+      deterministic action on ``LSTM(z, h_{t-1})`` and the action the model reads off its own
+      prediction for ``z``: the decoder's predicted frame ``x̂_{t+1}`` is embedded, the
+      posterior infers the latent ``z' = E[q(. | h_{t-1}, x̂_{t+1})]`` that explains it, and
+      the actor's action on ``LSTM(z', h_{t-1})`` is the target (a constant). ``z`` are
+      ``latent_coverage_samples`` latents uniform in the planner's box at each replayed
+      belief. The consistency term makes the actor execute the moves of posterior latents;
+      a plan's latents lie anywhere in the box, where nothing else ties the actor's move to
+      the move the model predicts for the same latent. With the term the actor does what the
+      model predicts, so a plan that reaches its goal in the prediction is the one executed.
+      Trains the actor only (the model's prediction is the reference). It never sees the
+      goal.
 
     Tensordict keys (change them with :meth:`set_keys`; the free-energy loss follows):
     ``observation``, ``action``, ``reward`` and ``terminated`` (read under ``"next"``),
@@ -282,7 +295,7 @@ class JointWorldModelSACLoss(LossModule):
                  score_last_next: bool = False, z_key="z",
                  consistency_trains_actor: bool = True, prior_predictive_weight: float = 0.0,
                  acting_predictive_weight: float = 0.0, latent_coverage_weight: float = 0.0,
-                 latent_coverage_samples: int = 8):
+                 latent_coverage_samples: int = 8, latent_agreement_weight: float = 0.0):
         super().__init__()
         if rl_latent not in ("prior", "acting", "hybrid"):
             raise ValueError(f"rl_latent must be 'prior', 'acting' or 'hybrid', got "
@@ -290,7 +303,8 @@ class JointWorldModelSACLoss(LossModule):
         for name, weight in (("consistency_weight", consistency_weight),
                              ("prior_predictive_weight", prior_predictive_weight),
                              ("acting_predictive_weight", acting_predictive_weight),
-                             ("latent_coverage_weight", latent_coverage_weight)):
+                             ("latent_coverage_weight", latent_coverage_weight),
+                             ("latent_agreement_weight", latent_agreement_weight)):
             if not (weight >= 0 and math.isfinite(weight)):
                 raise ValueError(f"{name} must be finite and >= 0, got {weight}")
         if isinstance(latent_coverage_samples, bool) or not isinstance(
@@ -301,6 +315,7 @@ class JointWorldModelSACLoss(LossModule):
         self.sac = sac
         self.latent_coverage_weight = float(latent_coverage_weight)
         self.latent_coverage_samples = latent_coverage_samples
+        self.latent_agreement_weight = float(latent_agreement_weight)
         self.prior_predictive_weight = float(prior_predictive_weight)
         self.acting_predictive_weight = float(acting_predictive_weight)
         self.free_energy = FreeEnergyLoss(world_model, kl_weight,
@@ -331,7 +346,8 @@ class JointWorldModelSACLoss(LossModule):
         extra = (["loss_consistency"] if self.consistency_weight > 0 else []) + (
             ["loss_prior_nll"] if self.prior_predictive_weight > 0 else []) + (
             ["loss_acting_nll"] if self.acting_predictive_weight > 0 else []) + (
-            ["loss_latent_coverage"] if self.latent_coverage_weight > 0 else [])
+            ["loss_latent_coverage"] if self.latent_coverage_weight > 0 else []) + (
+            ["loss_latent_agreement"] if self.latent_agreement_weight > 0 else [])
         return self.free_energy.out_keys + self.sac.out_keys + extra
 
     def _forward_value_estimator_keys(self, **kwargs) -> None:
@@ -399,6 +415,28 @@ class JointWorldModelSACLoss(LossModule):
         action = torch.tanh(mu)  # [k, *batch, A] in the unit box
         uniform = torch.rand_like(action) * 2 - 1
         return masked_mean(energy_distance(action, uniform), mask)
+
+    def latent_agreement(self, belief_h: torch.Tensor, belief_c: torch.Tensor,
+                         mask: torch.Tensor | None = None) -> torch.Tensor:
+        """The unweighted latent-agreement term at beliefs ``[*batch, H]`` (see the class
+        docstring): the masked mean over states, and mean over ``latent_coverage_samples``
+        latents ``z`` uniform in ``[-1, 1]^z``, of ``|tanh(mu(LSTM(z, h))) -
+        tanh(mu(LSTM(z', h)))|^2``, ``z'`` the posterior mean for the decoder's predicted frame
+        from ``LSTM(z, h)``. Gradients reach the actor only. Draws from torch's global
+        generator."""
+        wm, actor = self.world_model, self.sac.actor
+        k = self.latent_coverage_samples
+        h, c = belief_h.detach(), belief_c.detach()
+        z = torch.rand(k, *h.shape[:-1], wm.z_dim, device=h.device, dtype=h.dtype) * 2 - 1
+        steps = wm.steps_from(h, c, share=self.share_state_steps)
+        with torch.no_grad():
+            feature = steps.rnn(z)[0]
+            predicted = wm.decoder.mean(wm.decoder(feature))  # x̂_{t+1} for each latent
+            loc, _ = wm.posterior(h.expand(k, *h.shape), wm.encoder(predicted))
+            target = torch.tanh(actor(steps.rnn(loc)[0])[0])
+        mu, _ = actor(feature)
+        err = (torch.tanh(mu) - target).pow(2).sum(-1).mean(0)
+        return masked_mean(err, mask)
 
     def forward(self, tensordict: TensorDictBase) -> TensorDict:
         keys = self.tensor_keys
@@ -484,6 +522,9 @@ class JointWorldModelSACLoss(LossModule):
         if self.latent_coverage_weight > 0:
             out.set("loss_latent_coverage",
                     self.latent_coverage_weight * self.latent_coverage(bh, bc, mask))
+        if self.latent_agreement_weight > 0:
+            out.set("loss_latent_agreement",
+                    self.latent_agreement_weight * self.latent_agreement(bh, bc, mask))
         return out
 
     @staticmethod

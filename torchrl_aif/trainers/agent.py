@@ -40,7 +40,7 @@ class HabitualAgent(nn.Module):
             scaled action; ``"auto"`` is SAC's ``-|A|``.
         rl_latent, consistency_weight, score_last_next, consistency_trains_actor,
         prior_predictive_weight, acting_predictive_weight, latent_coverage_weight,
-        latent_coverage_samples: the
+        latent_coverage_samples, latent_agreement_weight: the
             latent-steering options of
             :class:`~torchrl_aif.objectives.JointWorldModelSACLoss` (defaults: the original
             method).
@@ -53,7 +53,7 @@ class HabitualAgent(nn.Module):
                  score_last_next: bool = False, consistency_trains_actor: bool = True,
                  target_entropy="auto", prior_predictive_weight: float = 0.0,
                  acting_predictive_weight: float = 0.0, latent_coverage_weight: float = 0.0,
-                 latent_coverage_samples: int = 8):
+                 latent_coverage_samples: int = 8, latent_agreement_weight: float = 0.0):
         super().__init__()
         feat = world_model.hidden_size
         self.world_model = world_model
@@ -70,7 +70,8 @@ class HabitualAgent(nn.Module):
                                            prior_predictive_weight=prior_predictive_weight,
                                            acting_predictive_weight=acting_predictive_weight,
                                            latent_coverage_weight=latent_coverage_weight,
-                                           latent_coverage_samples=latent_coverage_samples)
+                                           latent_coverage_samples=latent_coverage_samples,
+                                           latent_agreement_weight=latent_agreement_weight)
         self.ou_theta = ou_theta
 
     def policy(self, planner=None, latent_explore_prob: float = 0.0,
@@ -248,8 +249,8 @@ def check_model_weights(model) -> None:
     """Check the loss weights both recipes' ``model`` sections share (``consistency_weight``,
     its warm-up, ``prior_min_scale``, ``prior_predictive_weight``,
     ``acting_predictive_weight`` and its recent episodes, ``latent_coverage_weight`` and its
-    samples): a :class:`~torchrl_aif.utils.config.ConfigError` naming the key and its range
-    otherwise."""
+    samples, ``latent_agreement_weight``): a :class:`~torchrl_aif.utils.config.ConfigError`
+    naming the key and its range otherwise."""
     m = model
     require(finite(m.consistency_weight) and m.consistency_weight >= 0,
             "model.consistency_weight", m.consistency_weight, "a finite number >= 0")
@@ -266,6 +267,8 @@ def check_model_weights(model) -> None:
             "model.acting_predictive_weight", m.acting_predictive_weight, "a finite number >= 0")
     require(finite(m.latent_coverage_weight) and m.latent_coverage_weight >= 0,
             "model.latent_coverage_weight", m.latent_coverage_weight, "a finite number >= 0")
+    require(finite(m.latent_agreement_weight) and m.latent_agreement_weight >= 0,
+            "model.latent_agreement_weight", m.latent_agreement_weight, "a finite number >= 0")
     recent = m.acting_predictive_recent_episodes
     require(isinstance(recent, int) and not isinstance(recent, bool) and recent >= 0,
             "model.acting_predictive_recent_episodes", recent, "an integer >= 0")
