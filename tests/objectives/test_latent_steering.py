@@ -360,3 +360,74 @@ def test_latent_coverage_is_the_same_with_and_without_the_shared_lstm_half():
         torch.manual_seed(5)
         values.append(float(agent.loss.latent_coverage(h, c)))
     assert values[0] == pytest.approx(values[1], rel=1e-5)
+
+
+# --- latent agreement --------------------------------------------------------------------
+
+def _read_back(agent, z, h, c):
+    """The action the model reads off its prediction for ``z``, step by step."""
+    wm = agent.world_model
+    predicted = torch.sigmoid(wm.decoder(wm.rnn(z, h, c)[0]))
+    loc, _ = wm.posterior(h, wm.encoder(predicted))
+    return torch.tanh(agent.actor(wm.rnn(loc, h, c)[0])[0])
+
+
+def test_latent_agreement_is_the_distance_to_the_move_read_back_through_the_posterior():
+    agent = _agent(latent_agreement_weight=3.0, latent_coverage_samples=4)
+    assert "loss_latent_agreement" in agent.loss.out_keys
+    assert "loss_latent_agreement" not in _agent().loss.out_keys
+    # the untrained actor's output layer starts at zero: every latent gives the action 0,
+    # the read-back move too
+    torch.manual_seed(0)
+    assert float(agent.loss(_batch())["loss_latent_agreement"].detach()) == 0.0
+    with torch.no_grad():
+        for p in agent.actor.parameters():
+            p.add_(0.3 * torch.randn_like(p))
+    wm = agent.world_model
+    h, c = torch.randn(B, T, H), torch.randn(B, T, H)
+    torch.manual_seed(5)
+    value = float(agent.loss.latent_agreement(h, c).detach())
+    torch.manual_seed(5)
+    z = torch.rand(4, B, T, Z) * 2 - 1  # the term's draw: 4 latents per state
+    hk, ck = h.expand(4, B, T, H), c.expand(4, B, T, H)
+    with torch.no_grad():
+        action = torch.tanh(agent.actor(wm.rnn(z, hk, ck)[0])[0])
+        expected = (action - _read_back(agent, z, hk, ck)).pow(2).sum(-1).mean()
+    assert value == pytest.approx(float(expected), rel=1e-4)
+    assert value > 1e-3  # nonzero once the actor answers its latent
+    mask = torch.zeros(B, T, dtype=torch.bool)
+    mask[0, :2] = True  # masked: the mean over the kept states only
+    torch.manual_seed(5)
+    masked = float(agent.loss.latent_agreement(h, c, mask))
+    with torch.no_grad():
+        per_state = (action - _read_back(agent, z, hk, ck)).pow(2).sum(-1).mean(0)
+    assert masked == pytest.approx(float(per_state[0, :2].mean()), rel=1e-4)
+
+
+def test_latent_agreement_trains_the_actor_only_and_minimising_it_makes_the_actor_agree():
+    agent = _agent(rl_latent="hybrid", latent_agreement_weight=1.0, latent_coverage_samples=16)
+    with torch.no_grad():
+        for p in agent.actor.parameters():
+            p.add_(0.3 * torch.randn_like(p))
+    agent.loss(_batch())["loss_latent_agreement"].backward()
+    wm = agent.world_model
+    assert any(p.grad is not None and p.grad.abs().sum() > 0 for p in agent.actor.parameters())
+    for part in (wm.rnn, wm.prior, wm.posterior, wm.encoder, wm.decoder, agent.qvalue):
+        assert all(p.grad is None or p.grad.abs().sum() == 0 for p in part.parameters()), part
+    loss = agent.loss
+    h, c = torch.randn(B * T, H), torch.randn(B * T, H)
+    opt = torch.optim.Adam(agent.actor.parameters(), lr=3e-3)
+    torch.manual_seed(1)
+    first = float(sum(loss.latent_agreement(h, c) for _ in range(10)) / 10)
+    for _ in range(150):
+        opt.zero_grad()
+        loss.latent_agreement(h, c).backward()
+        opt.step()
+    last = float(sum(loss.latent_agreement(h, c) for _ in range(10)) / 10)
+    assert last < 0.2 * first, (first, last)
+
+
+@pytest.mark.parametrize("weight", [-1.0, float("inf"), float("nan")])
+def test_latent_agreement_weight_is_validated(weight):
+    with pytest.raises(ValueError, match="latent_agreement_weight"):
+        _agent(latent_agreement_weight=weight)

@@ -78,7 +78,7 @@ def test_model_prior_min_scale_reaches_the_prior_and_is_validated():
 
 
 @pytest.mark.parametrize("weight", ["prior_predictive_weight", "acting_predictive_weight",
-                                    "latent_coverage_weight"])
+                                    "latent_coverage_weight", "latent_agreement_weight"])
 def test_model_predictive_weights_reach_the_loss_and_are_validated(weight):
     from torchrl_aif.trainers.maze import ConfigError
 

@@ -61,7 +61,7 @@ def test_model_prior_min_scale_reaches_the_prior_and_is_validated():
 
 
 @pytest.mark.parametrize("weight", ["prior_predictive_weight", "acting_predictive_weight",
-                                    "latent_coverage_weight"])
+                                    "latent_coverage_weight", "latent_agreement_weight"])
 def test_model_predictive_weights_reach_the_loss_and_are_validated(weight):
     recipe = _recipe()
     for overrides, expected in (([f"model.{weight}=0"], 0.0), ([f"model.{weight}=2"], 2.0)):
