@@ -1,0 +1,118 @@
+"""Along goal-directed episodes: does the actor make the move the model predicts for the plan?
+
+A plan reaches its goal in the world model's prediction; the actor then acts on the plan's
+latent ``z_t``. At each step of each episode (the gradient planner in the policy, as
+``recipes/maze_goal_directed.py`` plays it, same seeds) the script compares the actor's action
+with the model's *implied* move for the chosen ``z_t``: the move, among a 9 x 9 grid of
+actions played from the robot's real position, whose real next frame the decoder's
+prediction from ``LSTM(z_t, h_{t-1})`` explains best
+(:func:`~torchrl_aif.evaluation.latent_action_agreement`). It prints one line per step
+(position, action, implied move, their cosine) and per episode the share of steps whose
+cosine exceeds 0.7 (``executed``); steps at positions the env cannot be reset to (inside a
+goal area, within the robot's radius of a wall) have no implied move and are skipped.
+
+    python scripts/episode_agreement.py agents/cov10-seed2-100k.pt --episodes 2
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import torch
+import torch.nn.functional as F
+from torchrl.envs.utils import ExplorationType, set_exploration_type
+
+from torchrl_aif.envs.torchrl_env import unwrap_maze
+from torchrl_aif.evaluation import action_grid, latent_action_agreement, maze_candidate_frames
+from torchrl_aif.evaluation.metrics import episode_record
+from torchrl_aif.planners.config import PlannerConfig, make_planner
+from torchrl_aif.trainers.maze import load_agent_or_run
+
+
+@torch.no_grad()
+def episode_agreement(path: Path, planner_cfg: PlannerConfig, episodes: int = 1,
+                      seed: int = 30000, max_steps: int | None = None,
+                      verbose: bool = True) -> list[dict]:
+    """Per episode: ``goal``, ``success``, ``executed`` (share of scored steps whose action
+    agrees with the implied move, cosine > 0.7; NaN when none was scored) and ``steps`` (per
+    step: ``position``, ``action``, ``implied`` (None where skipped), ``cos``)."""
+    _, agent, env, _ = load_agent_or_run(path)
+    _, _, probe_env, _ = load_agent_or_run(path)  # resets for the candidate frames
+    world_model, actor = agent.world_model, agent.actor
+    policy = agent.policy(make_planner(world_model, planner_cfg))
+    grid = action_grid(actor.action_high)
+    max_steps = max_steps or unwrap_maze(env).layout.max_steps
+    env.set_seed(seed)
+    out = []
+    with set_exploration_type(ExplorationType.DETERMINISTIC):
+        for index in range(episodes):
+            torch.manual_seed(seed + index)  # as evaluate_policy(torch_seed=seed)
+            rollout = env.rollout(max_steps, policy, break_when_any_done=True)
+            rows = []
+            for t in range(rollout.shape[0]):
+                td = rollout[t]
+                feature = world_model.rnn(td["z"][None], td["belief_h"][None],
+                                          td["belief_c"][None])[0]
+                xy = tuple(float(v) for v in td["position"])
+                row = {"position": xy, "action": td["action"].tolist(), "implied": None,
+                       "cos": None}
+                try:
+                    frames = maze_candidate_frames(probe_env, xy, grid)
+                except ValueError:  # no reset there: inside a goal area or against a wall
+                    frames = None
+                if frames is not None:
+                    implied = latent_action_agreement(world_model, actor, feature[None],
+                                                      frames[None], grid,
+                                                      details=True)["implied"][0, 0]
+                    row["implied"] = implied.tolist()
+                    row["cos"] = float((F.normalize(td["action"], dim=-1)
+                                        * F.normalize(implied, dim=-1)).sum())
+                rows.append(row)
+                if verbose:
+                    imp = ("(none)" if row["implied"] is None else
+                           "({:+.1f}, {:+.1f}) cos {:+.2f}".format(*row["implied"], row["cos"]))
+                    print(f"  episode {index} step {t}: at ({xy[0]:+.2f}, {xy[1]:+.2f}) action "
+                          f"({row['action'][0]:+.2f}, {row['action'][1]:+.2f}) implied {imp}",
+                          flush=True)
+            scored = [r["cos"] for r in rows if r["cos"] is not None]
+            summary = episode_record(rollout)
+            record = {"goal": summary.goal_index, "success": summary.success,
+                      "executed": (sum(c > 0.7 for c in scored) / len(scored)) if scored
+                      else float("nan"), "steps": rows}
+            out.append(record)
+            if verbose:
+                print(f"episode {index}: {len(rows)} steps, success {record['success']}, "
+                      f"executed {record['executed']:.2f} of {len(scored)} scored steps",
+                      flush=True)
+    env.close()
+    probe_env.close()
+    return out
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("agent", help="a run directory or a released agent (.pt)")
+    parser.add_argument("--episodes", type=int, default=1)
+    parser.add_argument("--seed", type=int, default=30000)
+    parser.add_argument("--iterations", type=int, default=100)
+    parser.add_argument("--lr", type=float, default=0.05)
+    parser.add_argument("--max-steps", type=int, default=None)
+    parser.add_argument("--out", type=Path, default=None, help="write the records as JSON")
+    args = parser.parse_args(argv)
+    if args.episodes < 1:
+        parser.error(f"--episodes must be >= 1, got {args.episodes}")
+    torch.set_num_threads(1)
+    cfg = PlannerConfig(iterations=args.iterations, lr=args.lr)
+    try:
+        records = episode_agreement(Path(args.agent), cfg, args.episodes, args.seed,
+                                    args.max_steps)
+    except FileNotFoundError as err:  # load_agent_or_run's, naming the path
+        parser.error(str(err))
+    if args.out is not None:
+        args.out.write_text(json.dumps(records, indent=1))
+
+
+if __name__ == "__main__":
+    main()
