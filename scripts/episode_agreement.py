@@ -8,8 +8,10 @@ actions played from the robot's real position, whose real next frame the decoder
 prediction from ``LSTM(z_t, h_{t-1})`` explains best
 (:func:`~torchrl_aif.evaluation.latent_action_agreement`). It prints one line per step
 (position, action, implied move, their cosine) and per episode the share of steps whose
-cosine exceeds 0.7 (``executed``); steps at positions the env cannot be reset to (inside a
-goal area, within the robot's radius of a wall) have no implied move and are skipped.
+cosine exceeds 0.7 (``executed``). A robot in contact with a wall sits up to about 1e-5 past
+the positions the env can be reset to; the candidate frames are then played from the nearest
+valid position within 1e-3 (:func:`nearest_valid_position`), and a step with none has no
+implied move and is not scored.
 
     python scripts/episode_agreement.py agents/cov10-seed2-100k.pt --episodes 2
 """
@@ -31,6 +33,23 @@ from torchrl_aif.planners.config import PlannerConfig, make_planner
 from torchrl_aif.trainers.maze import load_agent_or_run
 
 
+def nearest_valid_position(layout, xy, tol: float = 1e-3) -> tuple[float, float] | None:
+    """``xy`` if the robot can be placed there (``layout.check_position``), else the first
+    valid position among ``xy`` clamped into the arena's inner bounds and moved by ``tol``
+    along each axis; ``None`` when none is."""
+    r = layout.robot_radius
+    xmin, xmax, ymin, ymax = layout.arena
+    x = min(max(xy[0], xmin + r + tol), xmax - r - tol)
+    y = min(max(xy[1], ymin + r + tol), ymax - r - tol)
+    for cand in (tuple(xy), (x, y), (x + tol, y), (x - tol, y), (x, y + tol), (x, y - tol)):
+        try:
+            layout.check_position(cand)
+        except ValueError:
+            continue
+        return float(cand[0]), float(cand[1])
+    return None
+
+
 @torch.no_grad()
 def episode_agreement(path: Path, planner_cfg: PlannerConfig, episodes: int = 1,
                       seed: int = 30000, max_steps: int | None = None,
@@ -43,7 +62,8 @@ def episode_agreement(path: Path, planner_cfg: PlannerConfig, episodes: int = 1,
     world_model, actor = agent.world_model, agent.actor
     policy = agent.policy(make_planner(world_model, planner_cfg))
     grid = action_grid(actor.action_high)
-    max_steps = max_steps or unwrap_maze(env).layout.max_steps
+    layout = unwrap_maze(env).layout
+    max_steps = max_steps or layout.max_steps
     env.set_seed(seed)
     out = []
     with set_exploration_type(ExplorationType.DETERMINISTIC):
@@ -58,11 +78,9 @@ def episode_agreement(path: Path, planner_cfg: PlannerConfig, episodes: int = 1,
                 xy = tuple(float(v) for v in td["position"])
                 row = {"position": xy, "action": td["action"].tolist(), "implied": None,
                        "cos": None}
-                try:
-                    frames = maze_candidate_frames(probe_env, xy, grid)
-                except ValueError:  # no reset there: inside a goal area or against a wall
-                    frames = None
-                if frames is not None:
+                start = nearest_valid_position(layout, xy)
+                if start is not None:
+                    frames = maze_candidate_frames(probe_env, start, grid)
                     implied = latent_action_agreement(world_model, actor, feature[None],
                                                       frames[None], grid,
                                                       details=True)["implied"][0, 0]

@@ -30,6 +30,19 @@ def test_each_step_compares_the_action_with_an_implied_move_of_the_grid():
     assert record["executed"] == sum(s["cos"] > 0.7 for s in steps) / 3
 
 
+def test_a_robot_against_a_wall_is_placed_at_the_nearest_valid_position():
+    from torchrl_aif.envs.layout import MazeLayout
+
+    layout = MazeLayout.paper()  # arena [-10, 10]^2, robot radius 0.5
+    near = episode_agreement.nearest_valid_position
+    assert near(layout, (0.0, 0.0)) == (0.0, 0.0)
+    assert near(layout, (9.50001, 7.0)) == pytest.approx((9.499, 7.0))  # the east wall
+    # touching the south-east obstacle's top face (y = -2.5) from above
+    x, y = near(layout, (4.07, -2.00001))
+    assert x == pytest.approx(4.07) and -2.00001 < y <= -1.999
+    assert near(layout, (3.75, -3.75)) is None  # inside the obstacle
+
+
 def test_a_missing_agent_is_an_error_naming_it(capsys):
     with pytest.raises(SystemExit):
         episode_agreement.main(["agents/no-such-agent.pt"])
