@@ -30,7 +30,7 @@ from torchrl_aif.envs.torchrl_env import unwrap_maze
 from torchrl_aif.evaluation import action_grid, latent_action_agreement, maze_candidate_frames
 from torchrl_aif.evaluation.metrics import episode_record
 from torchrl_aif.planners.config import PlannerConfig, make_planner
-from torchrl_aif.trainers.maze import load_agent_or_run
+from torchrl_aif.trainers.maze import load_agent_or_run, make_eval_env
 
 
 def nearest_valid_position(layout, xy, tol: float = 1e-3) -> tuple[float, float] | None:
@@ -57,12 +57,12 @@ def episode_agreement(path: Path, planner_cfg: PlannerConfig, episodes: int = 1,
     """Per episode: ``goal``, ``success``, ``executed`` (share of scored steps whose action
     agrees with the implied move, cosine > 0.7; NaN when none was scored) and ``steps`` (per
     step: ``position``, ``action``, ``implied`` (None where skipped), ``cos``)."""
-    _, agent, env, _ = load_agent_or_run(path)
-    _, _, probe_env, _ = load_agent_or_run(path)  # resets for the candidate frames
+    train_cfg, agent, env, _ = load_agent_or_run(path)
     world_model, actor = agent.world_model, agent.actor
     policy = agent.policy(make_planner(world_model, planner_cfg))
     grid = action_grid(actor.action_high)
     layout = unwrap_maze(env).layout
+    probe_env = make_eval_env(train_cfg, layout)  # resets for the candidate frames
     max_steps = max_steps or layout.max_steps
     env.set_seed(seed)
     out = []
