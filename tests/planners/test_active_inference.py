@@ -282,6 +282,30 @@ def test_belief_is_the_lstm_of_the_chosen_previous_latent():
     assert torch.allclose(out["plan_free_energy"], fe.total[torch.arange(2), chosen])
 
 
+@pytest.mark.parametrize("make_model", [_vector_model, _pixel_model])
+def test_readback_writes_the_posterior_mean_for_the_plans_predicted_next_frame(make_model):
+    model = make_model()
+    plain = ActiveInferencePlanner(model, horizon=4, num_candidates=4, iterations=3)
+    readback = ActiveInferencePlanner(model, horizon=4, num_candidates=4, iterations=3,
+                                      readback=True)
+    td = _td(model, (2,))
+    out_plain, out = _plan(plain, td), _plan(readback, td)  # same seed: the same plan
+    for key in ("belief_h", "belief_c", "plan_free_energy", "plan_predictions"):
+        assert torch.equal(out[key], out_plain[key])
+    with torch.no_grad():  # by hand: x_hat = dec(LSTM(z_t, h_{t-1})), z' = loc of q(. | h, x_hat)
+        feature = model.rnn(out_plain["z"], out["belief_h"], out["belief_c"])[0]
+        x_hat = model.decoder.mean(model.decoder(feature))
+        loc = model.posterior(out["belief_h"], model.encoder(x_hat))[0]
+    assert torch.allclose(x_hat, out["plan_predictions"][:, 0], atol=1e-6)
+    assert torch.allclose(out["z"], loc, atol=1e-6)
+    assert not torch.allclose(out["z"], out_plain["z"], atol=1e-3)
+
+
+def test_readback_must_be_a_bool():
+    with pytest.raises(TypeError, match="readback must be a bool"):
+        ActiveInferencePlanner(_vector_model(), readback="yes")
+
+
 def test_state_is_zeroed_at_episode_start():
     model = _vector_model()
     planner = ActiveInferencePlanner(model, iterations=3, num_candidates=4)

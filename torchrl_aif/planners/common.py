@@ -76,6 +76,7 @@ class LatentPlannerBase(TensorDictModuleBase):
         write_predictions: bool = True,
         max_decoder_rows: int | None = 512,
         prior_min_scale: float = 0.0,
+        readback: bool = False,
     ):
         super().__init__()
         if goal is None and goal_key is None:
@@ -96,6 +97,9 @@ class LatentPlannerBase(TensorDictModuleBase):
         self.goal_weights_key, self.expected_steps_key = goal_weights_key, expected_steps_key
         self.predictions_key, self.iterations_key = predictions_key, iterations_key
         self.write_predictions = bool(write_predictions)
+        if not isinstance(readback, bool):
+            raise TypeError(f"readback must be a bool, got {type(readback).__name__}")
+        self.readback = readback
         self.in_keys = [observation_key, *self.state_keys, is_init_key]
         if goal is None:
             self.in_keys.append(goal_key)
@@ -220,12 +224,28 @@ class LatentPlannerBase(TensorDictModuleBase):
             goal.reshape(n_env, *self.obs_shape).to(dtype))
         return batch_shape, h, c, targets, is_init
 
-    def _write(self, tensordict, batch_shape, z, fe: PlanFreeEnergy, index, iterations):
-        def pick(x):  # the chosen candidate of each env, reshaped to the tensordict's batch
-            idx = index.view(-1, 1, *([1] * (x.ndim - 2))).expand(-1, 1, *x.shape[2:])
-            return x.gather(1, idx).squeeze(1).reshape(batch_shape + tuple(x.shape[2:]))
+    def read_back(self, z: torch.Tensor, h: torch.Tensor, c: torch.Tensor) -> torch.Tensor:
+        """The posterior mean for the frame the model predicts from ``z``: ``loc`` of
+        ``q(. | h, enc(x_hat))``, ``x_hat`` the decoder's mean from ``LSTM(z, h)`` -- the latent
+        the model would infer at ``(h, c)`` had it seen the plan's next frame. ``z [*, z_dim]``,
+        ``h, c [*, H]``; no gradients."""
+        wm = self.world_model
+        with torch.no_grad():
+            predicted = wm.decoder.mean(wm.decoder(wm.rnn(z, h, c)[0]))
+            return wm.posterior(h, wm.encoder(predicted))[0]
 
-        tensordict.set(self.z_key, pick(z[:, :, 1]))  # z_t = tanh(A^mu_0)
+    def _write(self, tensordict, batch_shape, z, fe: PlanFreeEnergy, index, iterations):
+        def chosen(x):  # the chosen candidate of each env, [E, *x.shape[2:]]
+            idx = index.view(-1, 1, *([1] * (x.ndim - 2))).expand(-1, 1, *x.shape[2:])
+            return x.gather(1, idx).squeeze(1)
+
+        def pick(x):  # ... reshaped to the tensordict's batch
+            return chosen(x).reshape(batch_shape + tuple(x.shape[2:]))
+
+        z_t = chosen(z[:, :, 1])  # z_t = tanh(A^mu_0)
+        if self.readback:
+            z_t = self.read_back(z_t, chosen(fe.belief[0]), chosen(fe.belief[1]))
+        tensordict.set(self.z_key, z_t.reshape(batch_shape + tuple(z_t.shape[1:])))
         tensordict.set(self.belief_keys[0], pick(fe.belief[0]))
         tensordict.set(self.belief_keys[1], pick(fe.belief[1]))
         tensordict.set(self.free_energy_key, pick(fe.total))

@@ -1,0 +1,18 @@
+import pytest
+
+from torchrl_aif.modules import VariationalRNN
+from torchrl_aif.planners import ActiveInferencePlanner, CEMLatentPlanner
+from torchrl_aif.planners.config import PlannerConfig, make_planner
+
+
+@pytest.mark.parametrize("mode, kind", [("gradient", ActiveInferencePlanner),
+                                        ("cem", CEMLatentPlanner)])
+@pytest.mark.parametrize("readback", [False, True])
+def test_make_planner_builds_the_mode_with_the_configs_settings(mode, kind, readback):
+    model = VariationalRNN.for_vectors(3, z_dim=2, hidden_size=8, embed_size=8)
+    config = PlannerConfig(mode=mode, iterations=7, num_candidates=5, horizon=3,
+                           goal_weight=2.0, num_elites=2, readback=readback)
+    planner = make_planner(model, config)
+    assert type(planner) is kind
+    assert (planner.horizon, planner.goal_weight, planner.readback) == (3, 2.0, readback)
+    assert (planner.iterations if mode == "gradient" else planner.generations) == 7
