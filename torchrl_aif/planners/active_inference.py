@@ -179,6 +179,11 @@ class ActiveInferencePlanner(LatentPlannerBase):
             call on thousands (measured: 4608 states in one call took twice as long as in
             calls of 288-576). ``None``: one call. Default: 512 (one env's 16 x 9 states in
             one call).
+        readback (bool, optional): write as ``z_t`` not the chosen plan's ``tanh(A^mu_0)``
+            but the posterior mean for the frame the model predicts from it,
+            ``loc q(. | h_{t-1}, enc(dec(LSTM(z_t, h_{t-1}))))`` (:meth:`read_back`): the
+            latent the model would infer had it seen the plan's next frame. Not the paper's.
+            Default: ``False``.
 
     Examples:
         >>> import torch

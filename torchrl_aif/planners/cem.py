@@ -46,8 +46,8 @@ class CEMLatentPlanner(LatentPlannerBase):
         goal_weight (float, optional): as in ``ActiveInferencePlanner``. Default: 1.0.
         prior_min_scale (float, optional): as in ``ActiveInferencePlanner``. Default: 0.0.
         **keys: ``goal``, ``observation_key``, ``goal_key``, ``state_keys``, ``belief_keys``,
-            ``z_key``, ``is_init_key``, the diagnostic keys, ``write_predictions`` and
-            ``max_decoder_rows``, as in
+            ``z_key``, ``is_init_key``, the diagnostic keys, ``write_predictions``,
+            ``max_decoder_rows`` and ``readback``, as in
             :class:`~torchrl_aif.planners.ActiveInferencePlanner`; ``plan_iterations``
             counts generations.
 
