@@ -14,6 +14,7 @@ valid position within 1e-3 (:func:`nearest_valid_position`), and a step with non
 implied move and is not scored.
 
     python scripts/episode_agreement.py agents/cov10-seed2-100k.pt --episodes 2
+    python scripts/episode_agreement.py agents/cov10-seed2-100k.pt --planner prior_init_fraction=0.5
 """
 
 from __future__ import annotations
@@ -31,6 +32,8 @@ from torchrl_aif.evaluation import action_grid, latent_action_agreement, maze_ca
 from torchrl_aif.evaluation.metrics import episode_record
 from torchrl_aif.planners.config import PlannerConfig, make_planner
 from torchrl_aif.trainers.maze import load_agent_or_run, make_eval_env
+from torchrl_aif.utils import apply_overrides
+from torchrl_aif.utils.config import ConfigError
 
 
 def nearest_valid_position(layout, xy, tol: float = 1e-3) -> tuple[float, float] | None:
@@ -117,12 +120,19 @@ def main(argv=None):
     parser.add_argument("--iterations", type=int, default=100)
     parser.add_argument("--lr", type=float, default=0.05)
     parser.add_argument("--max-steps", type=int, default=None)
+    parser.add_argument("--planner", action="append", default=[], metavar="KEY=VALUE",
+                        help="another planner setting, as recipes/maze_goal_directed.py's "
+                             "planner.KEY=VALUE (repeatable), e.g. prior_init_fraction=0.5")
     parser.add_argument("--out", type=Path, default=None, help="write the records as JSON")
     args = parser.parse_args(argv)
     if args.episodes < 1:
         parser.error(f"--episodes must be >= 1, got {args.episodes}")
     torch.set_num_threads(1)
-    cfg = PlannerConfig(iterations=args.iterations, lr=args.lr)
+    try:
+        cfg = apply_overrides(PlannerConfig(iterations=args.iterations, lr=args.lr),
+                              args.planner)
+    except ConfigError as err:
+        parser.error(f"--planner: {err}")
     try:
         records = episode_agreement(Path(args.agent), cfg, args.episodes, args.seed,
                                     args.max_steps)

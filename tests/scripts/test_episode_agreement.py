@@ -47,3 +47,10 @@ def test_a_missing_agent_is_an_error_naming_it(capsys):
     with pytest.raises(SystemExit):
         episode_agreement.main(["agents/no-such-agent.pt"])
     assert "no such run directory or agent file" in capsys.readouterr().err
+
+
+def test_an_unknown_planner_setting_is_an_error_naming_it(capsys):
+    with pytest.raises(SystemExit):
+        episode_agreement.main([str(ROOT / "agents" / "cov10-seed1-100k.pt"),
+                                "--planner", "prior_init_fractoin=0.5"])
+    assert "--planner: unknown config key 'prior_init_fractoin'" in capsys.readouterr().err
