@@ -224,14 +224,13 @@ class LatentPlannerBase(TensorDictModuleBase):
             goal.reshape(n_env, *self.obs_shape).to(dtype))
         return batch_shape, h, c, targets, is_init
 
-    def read_back(self, z: torch.Tensor, h: torch.Tensor, c: torch.Tensor) -> torch.Tensor:
-        """The posterior mean for the frame the model predicts from ``z``: ``loc`` of
-        ``q(. | h, enc(x_hat))``, ``x_hat`` the decoder's mean from ``LSTM(z, h)`` -- the latent
-        the model would infer at ``(h, c)`` had it seen the plan's next frame. ``z [*, z_dim]``,
-        ``h, c [*, H]``; no gradients."""
+    def read_back(self, predicted: torch.Tensor, h: torch.Tensor) -> torch.Tensor:
+        """The posterior mean for a predicted next frame: ``loc`` of ``q(. | h, enc(x_hat))``
+        for ``x_hat = predicted [*, *obs]`` (the decoder's mean from ``LSTM(z_t, h)``) and the
+        belief ``h [*, H]`` -- the latent the model would infer had it seen the plan's next
+        frame. No gradients."""
         wm = self.world_model
         with torch.no_grad():
-            predicted = wm.decoder.mean(wm.decoder(wm.rnn(z, h, c)[0]))
             return wm.posterior(h, wm.encoder(predicted))[0]
 
     def _write(self, tensordict, batch_shape, z, fe: PlanFreeEnergy, index, iterations):
@@ -242,9 +241,12 @@ class LatentPlannerBase(TensorDictModuleBase):
         def pick(x):  # ... reshaped to the tensordict's batch
             return chosen(x).reshape(batch_shape + tuple(x.shape[2:]))
 
+        predictions = None  # the decoder's means x_{t+1..t+N} of the chosen plans, [E, N, *obs]
+        if self.readback or self.write_predictions:
+            predictions = self.world_model.decoder.mean(chosen(fe.decoder_params))
         z_t = chosen(z[:, :, 1])  # z_t = tanh(A^mu_0)
-        if self.readback:
-            z_t = self.read_back(z_t, chosen(fe.belief[0]), chosen(fe.belief[1]))
+        if self.readback:  # its x_hat_{t+1} = dec(LSTM(z_t, h_{t-1})), already decoded
+            z_t = self.read_back(predictions[:, 0], chosen(fe.belief[0]))
         tensordict.set(self.z_key, z_t.reshape(batch_shape + tuple(z_t.shape[1:])))
         tensordict.set(self.belief_keys[0], pick(fe.belief[0]))
         tensordict.set(self.belief_keys[1], pick(fe.belief[1]))
@@ -258,4 +260,4 @@ class LatentPlannerBase(TensorDictModuleBase):
                                   device=z.device))
         if self.write_predictions:
             tensordict.set(self.predictions_key,
-                           self.world_model.decoder.mean(pick(fe.decoder_params)))
+                           predictions.reshape(batch_shape + tuple(predictions.shape[1:])))
