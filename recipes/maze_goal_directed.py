@@ -77,6 +77,11 @@ def resume_progress(path: Path, settings: dict, overwrite: bool):
     if path.exists():
         lines = [json.loads(x) for x in path.read_text().splitlines() if x.strip()]
         stored = lines[0].get("settings", {}) if lines else {}
+        if isinstance(stored.get("planner"), dict):
+            # a planner key added after the evaluation began means, at its default, the same
+            # evaluation: compare it as written by this release
+            stored = {**stored, "planner": {**dataclasses.asdict(PlannerConfig()),
+                                            **stored["planner"]}}
         # more episodes of the same evaluation extend it: episode i's reset and torch seed do
         # not depend on the total, so the first episodes are the ones already played
         extends = (lines and {**stored, "episodes": settings["episodes"]} == settings

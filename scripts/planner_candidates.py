@@ -6,7 +6,9 @@ plans sorted by free energy: ``F``, the goal term, the KL terms, the expected st
 the actor's first action (``2 tanh(mu)``, deterministic) if that plan's ``z_t`` were used, and
 the move the world model predicts for that ``z_t`` (the implied action: of a 9 x 9 grid of
 actions played from the start in the env, the one whose real next frame the decoder's
-prediction explains best; :func:`~torchrl_aif.evaluation.latent_action_agreement`). It shows
+prediction explains best; :func:`~torchrl_aif.evaluation.latent_action_agreement`), whether the
+plan started at the habit's plan (``--prior-init-fraction``) or at random, and which plan the
+selection rule picks (``--keep-fraction``: the share kept, lowest free energy first). It shows
 whether the plans differ in how well they explain the goal, whether the actor would follow
 them, and whether the actor executes the move the model predicts for the plan.
 
@@ -34,6 +36,8 @@ def main(argv=None):
     parser.add_argument("--iterations", type=int, default=100)
     parser.add_argument("--lr", type=float, default=0.05)
     parser.add_argument("--prior-init-fraction", type=float, default=0.0)
+    parser.add_argument("--keep-fraction", type=float, default=0.5,
+                        help="the selection rule's kept share (0.5: the paper's lower half)")
     parser.add_argument("--goal-weight", type=float, default=1.0,
                         help="beta on the goal term of F (1: Eq. (6))")
     parser.add_argument("--prior-min-scale", type=float, default=0.0,
@@ -51,6 +55,7 @@ def main(argv=None):
     world_model, actor = agent.world_model, agent.actor
     planner = make_planner(world_model, PlannerConfig(
         iterations=args.iterations, lr=args.lr, prior_init_fraction=args.prior_init_fraction,
+        keep_fraction=args.keep_fraction,
         goal_weight=args.goal_weight, prior_min_scale=args.prior_min_scale))
     habit = agent.policy().module[0]  # steps 1-2 of the habitual policy (HabitualLatent)
     print(f"{args.run} ({frames} frames), {args.iterations} iterations, lr {args.lr}, "
@@ -78,11 +83,13 @@ def main(argv=None):
                                               frames[None], grid, details=True)["implied"][0]
             print(f"start {[round(v, 2) for v in td['position'].tolist()]}, goal "
                   f"{args.goal}; habitual first action ({hab[0]:+.2f}, {hab[1]:+.2f})")
+            n_prior = round(planner.prior_init_fraction * planner.num_candidates)
             for k in plans["free_energy"].argsort().tolist():
                 print(f"  F {plans['free_energy'][k]:8.1f}  goal NLL {plans['goal_nll'][k]:8.1f}"
                       f"  KL {plans['kl'][k]:6.1f}  l {plans['expected_steps'][k]:.2f}  first "
                       f"action ({action[k, 0]:+.2f}, {action[k, 1]:+.2f}), implied "
                       f"({implied[k, 0]:+.1f}, {implied[k, 1]:+.1f})"
+                      + ("  habit start" if k < n_prior else "  random start")
                       + ("  <- chosen" if plans["chosen"][k] else ""))
     env.close()
     probe_env.close()

@@ -11,8 +11,17 @@ from torchrl_aif.planners.config import PlannerConfig, make_planner
 def test_make_planner_builds_the_mode_with_the_configs_settings(mode, kind, readback):
     model = VariationalRNN.for_vectors(3, z_dim=2, hidden_size=8, embed_size=8)
     config = PlannerConfig(mode=mode, iterations=7, num_candidates=5, horizon=3,
-                           goal_weight=2.0, num_elites=2, readback=readback)
+                           goal_weight=2.0, num_elites=2, readback=readback,
+                           keep_fraction=0.2)
     planner = make_planner(model, config)
     assert type(planner) is kind
     assert (planner.horizon, planner.goal_weight, planner.readback) == (3, 2.0, readback)
+    assert planner.keep_fraction == planner.free_energy.keep_fraction == 0.2
     assert (planner.iterations if mode == "gradient" else planner.generations) == 7
+
+
+@pytest.mark.parametrize("mode", ["gradient", "cem"])
+def test_make_planner_refuses_a_keep_fraction_outside_0_1(mode):
+    model = VariationalRNN.for_vectors(3, z_dim=2, hidden_size=8, embed_size=8)
+    with pytest.raises(ValueError, match="keep_fraction"):
+        make_planner(model, PlannerConfig(mode=mode, num_elites=2, keep_fraction=0.0))

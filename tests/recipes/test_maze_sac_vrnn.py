@@ -267,7 +267,12 @@ def test_smoke_preset_runs_end_to_end_and_writes_its_outputs(tmp_path):
         return {k: [{f: v for f, v in r.items() if f != "planning_seconds"} for r in rows]
                 for k, rows in records.items()}
     assert untimed(again["records"]) == untimed(result["records"])
-    # more episodes of the same evaluation extend it: the first two are kept, not replayed
+    # more episodes of the same evaluation extend it: the first two are kept, not replayed;
+    # settings written before a planner key existed (here keep_fraction) match its default
+    progress = (out_dir / "progress.jsonl").read_text().splitlines()
+    older = json.loads(progress[0])
+    del older["settings"]["planner"]["keep_fraction"]
+    (out_dir / "progress.jsonl").write_text("\n".join([json.dumps(older)] + progress[1:]) + "\n")
     out = subprocess.run(gd[:3] + ["episodes=3"] + gd[4:], capture_output=True, text=True,
                          timeout=300, env=ENV, cwd=ROOT)
     assert out.returncode == 0, out.stderr[-3000:]

@@ -43,3 +43,16 @@ def test_a_missing_agent_is_an_error_naming_it(capsys):
     with pytest.raises(SystemExit):
         planner_candidates.main(["agents/no-such-agent.pt"])
     assert "no such run directory or agent file" in capsys.readouterr().err
+
+
+def test_the_lowest_free_energy_is_chosen_with_one_plan_kept_and_habit_starts_are_marked(
+        capsys):
+    planner_candidates.main([AGENT, "--goal", "1", "--starts", "1", "--iterations", "10",
+                             "--prior-init-fraction", "0.5", "--keep-fraction", "0.0625"])
+    plans = [line for line in capsys.readouterr().out.splitlines()
+             if line.lstrip().startswith("F ")]
+    assert len(plans) == 16
+    # printed in order of free energy: keeping 1 of 16 chooses the first
+    assert plans[0].endswith("<- chosen") and not any("chosen" in p for p in plans[1:])
+    assert sum("habit start" in p for p in plans) == 8
+    assert sum("random start" in p for p in plans) == 8
