@@ -83,13 +83,12 @@ def main(argv=None):
                                               frames[None], grid, details=True)["implied"][0]
             print(f"start {[round(v, 2) for v in td['position'].tolist()]}, goal "
                   f"{args.goal}; habitual first action ({hab[0]:+.2f}, {hab[1]:+.2f})")
-            n_prior = round(planner.prior_init_fraction * planner.num_candidates)
             for k in plans["free_energy"].argsort().tolist():
                 print(f"  F {plans['free_energy'][k]:8.1f}  goal NLL {plans['goal_nll'][k]:8.1f}"
                       f"  KL {plans['kl'][k]:6.1f}  l {plans['expected_steps'][k]:.2f}  first "
                       f"action ({action[k, 0]:+.2f}, {action[k, 1]:+.2f}), implied "
                       f"({implied[k, 0]:+.1f}, {implied[k, 1]:+.1f})"
-                      + ("  habit start" if k < n_prior else "  random start")
+                      + ("  habit start" if k < planner.num_prior_starts else "  random start")
                       + ("  <- chosen" if plans["chosen"][k] else ""))
     env.close()
     probe_env.close()

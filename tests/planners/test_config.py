@@ -25,3 +25,11 @@ def test_make_planner_refuses_a_keep_fraction_outside_0_1(mode):
     model = VariationalRNN.for_vectors(3, z_dim=2, hidden_size=8, embed_size=8)
     with pytest.raises(ValueError, match="keep_fraction"):
         make_planner(model, PlannerConfig(mode=mode, num_elites=2, keep_fraction=0.0))
+
+
+def test_the_habit_starts_are_the_configs_share_of_the_candidates():
+    model = VariationalRNN.for_vectors(3, z_dim=2, hidden_size=8, embed_size=8)
+    planner = make_planner(model, PlannerConfig(num_candidates=16, prior_init_fraction=0.5))
+    assert planner.num_prior_starts == 8
+    planner = make_planner(model, PlannerConfig(num_candidates=16, prior_init_fraction=0.0))
+    assert planner.num_prior_starts == 0

@@ -254,6 +254,12 @@ class ActiveInferencePlanner(LatentPlannerBase):
         self._previous_plan: torch.Tensor | None = None
 
     @property
+    def num_prior_starts(self) -> int:
+        """How many candidates (the first ones) start at the habit's plan at an episode's start
+        (every step without ``warm_start``): ``round(prior_init_fraction * num_candidates)``."""
+        return round(self.prior_init_fraction * self.num_candidates)
+
+    @property
     def plan_size(self) -> int:
         """Numbers per candidate: ``A^mu``, ``A^sigma`` (``(N + 1) * z_dim`` each), ``A^c``."""
         return 2 * (self.horizon + 1) * self.world_model.z_dim + self.horizon
@@ -295,7 +301,7 @@ class ActiveInferencePlanner(LatentPlannerBase):
     def _initial_plan(self, h, c, is_init):
         n_env, device, dtype = h.shape[0], h.device, h.dtype
         theta = self._random_plan((n_env, self.num_candidates), device, dtype)
-        n_prior = round(self.prior_init_fraction * self.num_candidates)
+        n_prior = self.num_prior_starts
         if n_prior:
             n = (self.horizon + 1) * self.world_model.z_dim
             habitual = self._prior_rollout(h, c).unsqueeze(1)
