@@ -144,3 +144,54 @@ def test_losses_declare_their_in_and_out_keys_and_print(consistency_weight):
     sac_in = agent.sac.in_keys
     assert sac_in[:3] == ["feature", "actor_feature", "action"]
     assert "SACv1Loss" in repr(agent) and "FreeEnergyLoss" in repr(agent)
+
+
+def test_n_step_target_sums_the_replayed_rewards_then_bootstraps_hand_computed():
+    from torchrl_aif.objectives import n_step_target
+    r = torch.tensor([[1.0, 2.0, 3.0, 4.0]])
+    v = torch.tensor([[10.0, 20.0, 30.0, 40.0]])  # V(s_{t+1}) of each transition
+    alive = torch.zeros(1, 4, dtype=torch.bool)
+    # one step: r_t + 0.5 V(s_{t+1})
+    assert n_step_target(r, alive, v, 0.5, 1).tolist() == [[6.0, 12.0, 18.0, 24.0]]
+    # two steps: t=0: 1 + 0.5 * 2 + 0.25 * V(s_2) = 1 + 1 + 5; the last entry has no
+    # successor in the slice and bootstraps after one step (4 + 0.5 * 40)
+    assert n_step_target(r, alive, v, 0.5, 2).tolist() == [[7.0, 11.0, 15.0, 24.0]]
+    # three steps: t=0: 1 + 1 + 0.25 * 3 + 0.125 * 30
+    assert n_step_target(r, alive, v, 0.5, 3)[0, 0].item() == 6.5
+    # the episode terminates at t=1: no bootstrap after it, and t=0 stops there
+    done = torch.tensor([[False, True, False, False]])
+    assert n_step_target(r, done, v, 0.5, 3).tolist()[0][:2] == [2.0, 2.0]
+    # entries 2 and 3 are padding: t=1 bootstraps from V(s_2) after one step
+    mask = torch.tensor([[True, True, False, False]])
+    assert n_step_target(r, alive, v, 0.5, 3, mask).tolist()[0][:2] == [7.0, 12.0]
+
+
+def test_n_step_target_refuses_what_it_cannot_compute():
+    from torchrl_aif.objectives import n_step_target
+    x, d = torch.zeros(4), torch.zeros(4, dtype=torch.bool)
+    with pytest.raises(ValueError, match="n_steps must be >= 1"):
+        n_step_target(x, d, x, 0.8, 0)
+    with pytest.raises(ValueError, match="time dimension"):
+        n_step_target(x, d, x, 0.8, 2)
+    with pytest.raises(ValueError, match="one shape"):
+        n_step_target(x, d, torch.zeros(5), 0.8, 1)
+
+
+def test_sac_with_n_steps_trains_q_on_the_discounted_reward_sum():
+    torch.manual_seed(0)
+    wm = VariationalRNN.for_pixels(z_dim=4, hidden_size=H, embed_size=32)
+    agent = HabitualAgent(wm, action_dim=2, action_high=2.0, hidden=(32, 32), n_steps=3)
+    sac = agent.sac
+    assert sac.n_steps == 3
+    with torch.no_grad():
+        for p in list(sac.target_value.parameters()) + list(sac.qvalue.parameters()):
+            p.zero_()
+    reward = torch.tensor([[1.0, 1.0, 1.0, 1.0]])
+    out = sac.losses(torch.zeros(1, 4, H), torch.zeros(1, 4, 2), reward, torch.zeros(1, 4, H),
+                     torch.zeros(1, 4, dtype=torch.bool))
+    # V_target = 0, Q = 0; targets 1 + 0.8 + 0.64 = 2.44 (t=0, 1), 1.8 (t=2), 1 (t=3);
+    # loss 0.5 * mean_t (2 critics * target^2)
+    expected = 0.5 * 2 * (2 * 2.44 ** 2 + 1.8 ** 2 + 1.0) / 4
+    assert out["loss_qvalue"].item() == pytest.approx(expected, rel=1e-5)
+    with pytest.raises(ValueError, match="n_steps must be an integer >= 1"):
+        HabitualAgent(wm, action_dim=2, action_high=2.0, hidden=(32, 32), n_steps=0)

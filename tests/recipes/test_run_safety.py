@@ -55,6 +55,8 @@ def test_a_fresh_run_into_an_occupied_directory_is_refused_and_changes_nothing(t
     ("model.z_dim=0", "model.z_dim=0"),
     ("collector.total_frames=0", "collector.total_frames=0"),
     ("optim.gamma=5", "optim.gamma=5"),
+    ("optim.n_steps=0", "optim.n_steps=0"),
+    ("optim.n_steps=17", "in [1, replay.slice_len (16)]"),
     ("optim.lr=nan", "optim.lr=nan"),
     ("optim.lr=-1", "optim.lr=-1"),
     ("model.consistency_weight=-1", "model.consistency_weight"),

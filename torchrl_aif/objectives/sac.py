@@ -17,7 +17,7 @@ from torchrl_aif.modules.sac import QValueHead, TanhGaussianActorHead, ValueHead
 from torchrl_aif.modules.world_model import VariationalRNN
 from torchrl_aif.objectives.free_energy import FreeEnergyLoss, last_valid, masked_mean
 
-__all__ = ["JointWorldModelSACLoss", "SACv1Loss", "energy_distance"]
+__all__ = ["JointWorldModelSACLoss", "SACv1Loss", "energy_distance", "n_step_target"]
 
 
 def energy_distance(x: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
@@ -50,13 +50,59 @@ def energy_distance(x: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
             - mean_distance(y, y, True))
 
 
+def n_step_target(reward: torch.Tensor, terminated: torch.Tensor, next_value: torch.Tensor,
+                  gamma: float, n_steps: int = 1, mask: torch.Tensor | None = None
+                  ) -> torch.Tensor:
+    """Bootstrap targets of up to ``n_steps`` steps along the last (time) dimension.
+
+    ``reward[..., t]``, ``terminated[..., t]`` and ``next_value[..., t] = V(s_{t+1})`` belong to
+    the transition ``t`` of one replayed slice. The target of ``t`` is
+    ``sum_{k<m} gamma^k r_{t+k} + gamma^m V(s_{t+m})`` with ``m = n_steps``, cut short where the
+    episode terminates (no bootstrap after it), where the slice ends and where ``mask`` marks
+    the next entry invalid (padding): there the target bootstraps from the last valid
+    ``next_value``. ``n_steps=1`` is the one-step target ``r_t + gamma (1 - d_t) V(s_{t+1})``.
+    The rewards in between are the behaviour's (no off-policy correction, as in the n-step
+    targets of Rainbow or D4PG). Not differentiable (call it under ``torch.no_grad``).
+
+    Examples:
+        >>> r = torch.tensor([[1.0, 2.0, 3.0, 4.0]])  # one slice of 4 transitions
+        >>> v = torch.tensor([[10.0, 20.0, 30.0, 40.0]])
+        >>> d = torch.zeros(1, 4, dtype=torch.bool)
+        >>> n_step_target(r, d, v, 0.5, 2).tolist()  # e.g. 1 + 0.5 * 2 + 0.25 * 20 = 7
+        [[7.0, 11.0, 15.0, 24.0]]
+    """
+    n_steps = int(n_steps)
+    if n_steps < 1:
+        raise ValueError(f"n_steps must be >= 1, got {n_steps}")
+    if not (reward.shape == terminated.shape == next_value.shape):
+        raise ValueError(f"reward, terminated and next_value must have one shape, got "
+                         f"{tuple(reward.shape)}, {tuple(terminated.shape)}, "
+                         f"{tuple(next_value.shape)}")
+    alive = (~terminated.to(torch.bool)).to(reward.dtype)
+    target = reward + gamma * alive * next_value
+    if n_steps == 1:
+        return target
+    if reward.ndim < 2:
+        raise ValueError(f"n_steps={n_steps} needs rewards with a time dimension "
+                         f"([*batch, T]), got shape {tuple(reward.shape)}")
+    valid = (torch.ones_like(reward, dtype=torch.bool) if mask is None
+             else mask.reshape(reward.shape).to(torch.bool))
+    onward_ok = torch.zeros_like(valid)
+    onward_ok[..., :-1] = valid[..., 1:]  # the next entry of the slice is a real transition
+    for _ in range(n_steps - 1):
+        later = torch.cat([target[..., 1:], target[..., -1:]], -1)
+        target = reward + gamma * alive * torch.where(onward_ok, later, next_value)
+    return target
+
+
 class SACv1Loss(LossModule):
     """Soft actor-critic with a state-value network (Haarnoja et al. 2018, with the adaptive
     temperature of 2019), on precomputed features.
 
     The features carry gradient into whatever produced them (the RNN): the Q loss, the value
     loss and the actor loss all back-propagate through ``feature``. Bootstrap targets
-    ``r + gamma (1 - terminated) V_target(s')`` use a Polyak-averaged copy of ``V`` on detached
+    ``r + gamma (1 - terminated) V_target(s')`` (or ``n_steps`` rewards, then ``V_target``:
+    :func:`n_step_target`) use a Polyak-averaged copy of ``V`` on detached
     next features and carry no gradient. In the actor loss the Q parameters are detached (the
     actor must not train the critics) but the path through the feature is kept.
 
@@ -70,6 +116,9 @@ class SACv1Loss(LossModule):
         actor, qvalue, value: the heads. gamma (float): 0.8 as in the paper (A.2.2).
         target_entropy (float | "auto"): "auto" is ``-|A|``. init_alpha (float): 1.0.
         tau (float): Polyak factor of :meth:`update_target` (0.005 as Haarnoja et al.).
+        n_steps (int): length of the Q target's bootstrap (:func:`n_step_target`); 1, the
+            paper's one-step target, by default. Above 1 the inputs need a time dimension
+            (``[*batch, T]`` replayed slices).
 
     Examples:
         >>> from torchrl_aif.modules import QValueHead, TanhGaussianActorHead, ValueHead
@@ -108,8 +157,11 @@ class SACv1Loss(LossModule):
 
     def __init__(self, actor: TanhGaussianActorHead, qvalue: QValueHead, value: ValueHead,
                  gamma: float = 0.8, target_entropy="auto", init_alpha: float = 1.0,
-                 tau: float = 0.005):
+                 tau: float = 0.005, n_steps: int = 1):
         super().__init__()
+        if int(n_steps) != n_steps or n_steps < 1:
+            raise ValueError(f"n_steps must be an integer >= 1, got {n_steps!r}")
+        self.n_steps = int(n_steps)
         self.actor, self.qvalue, self.value = actor, qvalue, value
         self.target_value = copy.deepcopy(value).requires_grad_(False)
         self.gamma, self.tau = float(gamma), float(tau)
@@ -151,8 +203,9 @@ class SACv1Loss(LossModule):
         actor_feature = feature if actor_feature is None else actor_feature
         alpha = self.alpha
         with torch.no_grad():
-            target = reward + self.gamma * (~terminated).to(reward.dtype) * \
-                self.target_value(next_feature).squeeze(-1)
+            target = n_step_target(reward, terminated,
+                                   self.target_value(next_feature).squeeze(-1), self.gamma,
+                                   self.n_steps, mask)
         q = self.qvalue(feature, action)
         loss_q = 0.5 * masked_mean(((q - target.unsqueeze(-1)) ** 2).sum(-1), mask)
 

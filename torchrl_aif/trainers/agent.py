@@ -34,6 +34,8 @@ class HabitualAgent(nn.Module):
         world_model (VariationalRNN): the observation prediction model.
         action_dim (int), action_high (float): the action box ``[-high, high]^action_dim``.
         gamma (float): discount, 0.8 in the paper. hidden (tuple): SAC MLP widths.
+        n_steps (int): length of SAC's Q-target bootstrap (1, the paper's, by default;
+            :func:`~torchrl_aif.objectives.n_step_target`).
         ou_theta (float): inverse time-scale of the motor noise, 0.3 in the paper.
         kl_weight (float): weight of the KL term of the free energy.
         target_entropy (float | "auto"): the temperature's target entropy, in nats of the
@@ -53,7 +55,8 @@ class HabitualAgent(nn.Module):
                  score_last_next: bool = False, consistency_trains_actor: bool = True,
                  target_entropy="auto", prior_predictive_weight: float = 0.0,
                  acting_predictive_weight: float = 0.0, latent_coverage_weight: float = 0.0,
-                 latent_coverage_samples: int = 8, latent_agreement_weight: float = 0.0):
+                 latent_coverage_samples: int = 8, latent_agreement_weight: float = 0.0,
+                 n_steps: int = 1):
         super().__init__()
         feat = world_model.hidden_size
         self.world_model = world_model
@@ -61,7 +64,8 @@ class HabitualAgent(nn.Module):
         self.qvalue = QValueHead(feat, action_dim, hidden)
         self.value = ValueHead(feat, hidden)
         self.sac = SACv1Loss(self.actor, self.qvalue, self.value, gamma=gamma, tau=tau,
-                             init_alpha=init_alpha, target_entropy=target_entropy)
+                             init_alpha=init_alpha, target_entropy=target_entropy,
+                             n_steps=n_steps)
         self.loss = JointWorldModelSACLoss(world_model, self.sac, kl_weight=kl_weight,
                                            rl_latent=rl_latent,
                                            consistency_weight=consistency_weight,

@@ -95,6 +95,9 @@ class OptimConfig:
     # SAC's temperature target, in nats of the scaled action; none: -|A| (README "Design
     # decisions": in the maze's [-2, 2]^2 box that is 2 log 2 below the unit-box -|A|)
     target_entropy: float | None = None
+    # SAC's Q target bootstraps after this many replayed rewards (1: the paper's one-step
+    # target; at most replay.slice_len)
+    n_steps: int = 1
 
 
 @dataclass(frozen=True)
@@ -241,6 +244,8 @@ def validate_config(cfg: Config) -> Config:
         require(finite(v) and v > 0, key, v, "a finite number > 0")
     require(finite(o.gamma) and 0 <= o.gamma < 1, "optim.gamma", o.gamma, "0 <= gamma < 1")
     require(finite(o.tau) and 0 < o.tau <= 1, "optim.tau", o.tau, "0 < tau <= 1")
+    require(isinstance(o.n_steps, int) and 1 <= o.n_steps <= r.slice_len, "optim.n_steps",
+            o.n_steps, f"an integer in [1, replay.slice_len ({r.slice_len})]")
     require(o.max_grad_norm is None or (finite(o.max_grad_norm) and o.max_grad_norm > 0),
             "optim.max_grad_norm", o.max_grad_norm, "a finite number > 0, or none")
     require(finite(c.ou_theta) and 0 < c.ou_theta <= 1, "collector.ou_theta", c.ou_theta,
@@ -304,7 +309,7 @@ def make_agent(cfg: Config, env) -> HabitualAgent:
                          latent_coverage_weight=m.latent_coverage_weight,
                          latent_coverage_samples=m.latent_coverage_samples,
                          latent_agreement_weight=m.latent_agreement_weight,
-                         target_entropy="auto" if o.target_entropy is None
+                         n_steps=o.n_steps, target_entropy="auto" if o.target_entropy is None
                          else o.target_entropy).to(cfg.device)
 
 
