@@ -38,6 +38,8 @@ def main(argv=None):
     parser.add_argument("--prior-init-fraction", type=float, default=0.0)
     parser.add_argument("--keep-fraction", type=float, default=0.5,
                         help="the selection rule's kept share (0.5: the paper's lower half)")
+    parser.add_argument("--rank-by", choices=("free_energy", "goal"), default="free_energy",
+                        help="what the kept share is lowest in (free_energy: F; goal: its goal term)")
     parser.add_argument("--goal-weight", type=float, default=1.0,
                         help="beta on the goal term of F (1: Eq. (6))")
     parser.add_argument("--prior-min-scale", type=float, default=0.0,
@@ -55,7 +57,7 @@ def main(argv=None):
     world_model, actor = agent.world_model, agent.actor
     planner = make_planner(world_model, PlannerConfig(
         iterations=args.iterations, lr=args.lr, prior_init_fraction=args.prior_init_fraction,
-        keep_fraction=args.keep_fraction,
+        keep_fraction=args.keep_fraction, rank_by=args.rank_by,
         goal_weight=args.goal_weight, prior_min_scale=args.prior_min_scale))
     habit = agent.policy().module[0]  # steps 1-2 of the habitual policy (HabitualLatent)
     print(f"{args.run} ({frames} frames), {args.iterations} iterations, lr {args.lr}, "

@@ -17,6 +17,8 @@ from torchrl_aif.modules import (
 )
 from torchrl_aif.planners import (
     ActiveInferencePlanner,
+    GoalFreeEnergy,
+    PlanFreeEnergy,
     expected_steps,
     plan_free_energy,
     plan_targets,
@@ -231,6 +233,24 @@ def test_select_plan_breaks_ties_in_steps_by_lower_free_energy():
     free_energy = torch.tensor([4.0, 2.0, 3.0, 9.0])
     c = torch.full((4, 8), 1 / 8)  # every plan has l = 4.5
     assert select_plan(free_energy, c, 0.75).item() == 1
+
+
+def test_rank_by_goal_keeps_the_plans_of_lowest_goal_term_not_lowest_free_energy():
+    # the situation of a trained maze agent: the plans nearest the habit have small KLs but
+    # never reach the goal (high goal NLL, and a short l that means nothing); the plans that
+    # reach it pay a KL to depart from the habit
+    kl = torch.tensor([500.0, 450.0, 1300.0, 1250.0])
+    goal_nll = torch.tensor([2250.0, 2260.0, 1800.0, 1820.0])
+    steps = [4, 5, 7, 6]
+    c = torch.stack([torch.eye(8)[s - 1] for s in steps])
+    zeros = torch.zeros(4)
+    fe = PlanFreeEnergy(kl + goal_nll, kl, zeros, goal_nll, c)  # F = 2750, 2710, 3100, 3070
+    eq6 = GoalFreeEnergy(_vector_model(), horizon=8)
+    assert eq6.select(fe).item() == 0  # lower half by F: {0, 1}; plan 0 is quicker
+    eq6.rank_by = "goal"
+    assert eq6.select(fe).item() == 3  # lower half by goal NLL: {2, 3}; plan 3 is quicker
+    with pytest.raises(ValueError, match="rank_by must be 'free_energy' or 'goal', got 'kl'"):
+        eq6.rank_by = "kl"
 
 
 # --- the planner ---------------------------------------------------------------------------
@@ -624,7 +644,7 @@ def test_candidates_lists_every_plan_and_marks_the_one_forward_chooses():
 
 # --- Eq. (6) held in one object ------------------------------------------------------------
 def test_the_planner_reads_every_eq6_setting_from_its_goal_free_energy_object():
-    from torchrl_aif.planners import CEMLatentPlanner, GoalFreeEnergy
+    from torchrl_aif.planners import CEMLatentPlanner
 
     model = _vector_model()
     planner = ActiveInferencePlanner(model, horizon=4, num_candidates=3, iterations=2,

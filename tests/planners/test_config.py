@@ -27,6 +27,16 @@ def test_make_planner_refuses_a_keep_fraction_outside_0_1(mode):
         make_planner(model, PlannerConfig(mode=mode, num_elites=2, keep_fraction=0.0))
 
 
+@pytest.mark.parametrize("mode", ["gradient", "cem"])
+def test_make_planner_passes_rank_by_to_the_selection_rule(mode):
+    model = VariationalRNN.for_vectors(3, z_dim=2, hidden_size=8, embed_size=8)
+    assert make_planner(model, PlannerConfig(mode=mode, num_elites=2)).rank_by == "free_energy"
+    planner = make_planner(model, PlannerConfig(mode=mode, num_elites=2, rank_by="goal"))
+    assert planner.rank_by == planner.free_energy.rank_by == "goal"
+    with pytest.raises(ValueError, match="rank_by"):
+        make_planner(model, PlannerConfig(mode=mode, num_elites=2, rank_by="total"))
+
+
 def test_the_habit_starts_are_the_configs_share_of_the_candidates():
     model = VariationalRNN.for_vectors(3, z_dim=2, hidden_size=8, embed_size=8)
     planner = make_planner(model, PlannerConfig(num_candidates=16, prior_init_fraction=0.5))

@@ -123,6 +123,9 @@ class ActiveInferencePlanner(LatentPlannerBase):
             Default: 1e-8.
         keep_fraction (float, optional): share of candidates (lowest free energy) among which
             the quickest plan is chosen; in (0, 1]. Default: 0.5 (the paper's half).
+        rank_by (str, optional): what the kept share is lowest in: ``"free_energy"``, the
+            plan's ``F``; or ``"goal"``, its goal term alone (the KLs left out of the
+            ranking, not of the optimisation). Default: ``"free_energy"``.
         goal_weight (float, optional): ``beta`` multiplying the goal term
             ``-sum_tau c_tau log p(x_goal | ...)`` in ``F`` (the precision of the goal
             preference against the KLs to the habitual prior); > 0. Default: 1.0 (Eq. (6)).
@@ -218,6 +221,7 @@ class ActiveInferencePlanner(LatentPlannerBase):
         decay: float = 0.9,
         eps: float = 1e-8,
         keep_fraction: float = 0.5,
+        rank_by: str = "free_energy",
         goal_weight: float = 1.0,
         prior_min_scale: float = 0.0,
         init_mu_std: float = 1.0,
@@ -233,7 +237,7 @@ class ActiveInferencePlanner(LatentPlannerBase):
         **keys,
     ):
         super().__init__(world_model, horizon=horizon, keep_fraction=keep_fraction,
-                         goal_weight=goal_weight, prior_min_scale=prior_min_scale, **keys)
+                         rank_by=rank_by, goal_weight=goal_weight, prior_min_scale=prior_min_scale, **keys)
         if not (math.isfinite(lr) and lr > 0) or not 0.0 <= decay < 1.0:
             raise ValueError(f"need lr > 0 and decay in [0, 1), got lr={lr}, decay={decay}")
         self.num_candidates, self.iterations = num_candidates, iterations

@@ -43,6 +43,7 @@ class CEMLatentPlanner(LatentPlannerBase):
             to the elites alone). Default: 0.0.
         early_stop (bool, optional): Default: ``True``.
         keep_fraction (float, optional): as in ``ActiveInferencePlanner``. Default: 0.5.
+        rank_by (str, optional): as in ``ActiveInferencePlanner``. Default: ``"free_energy"``.
         goal_weight (float, optional): as in ``ActiveInferencePlanner``. Default: 1.0.
         prior_min_scale (float, optional): as in ``ActiveInferencePlanner``. Default: 0.0.
         **keys: ``goal``, ``observation_key``, ``goal_key``, ``state_keys``, ``belief_keys``,
@@ -85,12 +86,13 @@ class CEMLatentPlanner(LatentPlannerBase):
         smoothing: float = 0.0,
         early_stop: bool = True,
         keep_fraction: float = 0.5,
+        rank_by: str = "free_energy",
         goal_weight: float = 1.0,
         prior_min_scale: float = 0.0,
         **keys,
     ):
         super().__init__(world_model, horizon=horizon, keep_fraction=keep_fraction,
-                         goal_weight=goal_weight, prior_min_scale=prior_min_scale, **keys)
+                         rank_by=rank_by, goal_weight=goal_weight, prior_min_scale=prior_min_scale, **keys)
         self.population, self.num_elites = population, num_elites
         self.generations = generations
         if num_elites > population:

@@ -50,7 +50,8 @@ class LatentPlannerBase(TensorDictModuleBase):
 
     The objective, Eq. (6), and the selection rule are one
     :class:`~torchrl_aif.planners.objective.GoalFreeEnergy`, :attr:`free_energy`; the
-    planner's ``horizon``, ``goal_weight``, ``keep_fraction`` and ``max_decoder_rows`` read and
+    planner's ``horizon``, ``goal_weight``, ``keep_fraction``, ``rank_by`` and
+    ``max_decoder_rows`` read and
     write its settings.
     """
 
@@ -77,6 +78,7 @@ class LatentPlannerBase(TensorDictModuleBase):
         max_decoder_rows: int | None = 512,
         prior_min_scale: float = 0.0,
         readback: bool = False,
+        rank_by: str = "free_energy",
     ):
         super().__init__()
         if goal is None and goal_key is None:
@@ -84,7 +86,7 @@ class LatentPlannerBase(TensorDictModuleBase):
         self.world_model = world_model
         #: Eq. (6) and the selection rule, with their settings
         self.free_energy = GoalFreeEnergy(world_model, horizon, goal_weight, keep_fraction,
-                                          max_decoder_rows, prior_min_scale)
+                                          max_decoder_rows, prior_min_scale, rank_by)
         self.obs_shape = tuple(world_model.obs_shape)
         if goal is not None:
             goal = torch.as_tensor(goal)  # [*obs] or [*batch, *obs]; checked again per call
@@ -113,6 +115,7 @@ class LatentPlannerBase(TensorDictModuleBase):
     goal_weight = Forwarded("free_energy")
     prior_min_scale = Forwarded("free_energy")
     keep_fraction = Forwarded("free_energy")
+    rank_by = Forwarded("free_energy")
     max_decoder_rows = Forwarded("free_energy", "max_rows")
 
     # --- inputs ---------------------------------------------------------------------------

@@ -37,6 +37,7 @@ class PlannerConfig:
     prior_min_scale: float = 0.0  # floor on the prior's scale in F's KLs; 0 is Eq. (6)
     readback: bool = False  # the actor acts on the posterior's reading of the plan's next frame
     keep_fraction: float = 0.5  # the paper's lower half; 1/num_candidates: the lowest F
+    rank_by: Literal["free_energy", "goal"] = "free_energy"  # what the kept share is lowest in
     num_elites: int = 32  # CEM only
     compile: bool = False
 
@@ -47,8 +48,8 @@ def make_planner(world_model, p: PlannerConfig, goal_key="goal_observation"):
         return CEMLatentPlanner(world_model, horizon=p.horizon, population=p.num_candidates,
                                 num_elites=p.num_elites, generations=p.iterations,
                                 goal_weight=p.goal_weight, prior_min_scale=p.prior_min_scale,
-                                keep_fraction=p.keep_fraction, readback=p.readback,
-                                goal_key=goal_key)
+                                keep_fraction=p.keep_fraction, rank_by=p.rank_by,
+                                readback=p.readback, goal_key=goal_key)
     return ActiveInferencePlanner(world_model, horizon=p.horizon,
                                   num_candidates=p.num_candidates, iterations=p.iterations,
                                   lr=p.lr, decay=p.decay, warm_start=p.warm_start,
@@ -57,5 +58,5 @@ def make_planner(world_model, p: PlannerConfig, goal_key="goal_observation"):
                                   prior_init_fraction=p.prior_init_fraction,
                                   goal_weight=p.goal_weight, compile=p.compile,
                                   prior_min_scale=p.prior_min_scale,
-                                  keep_fraction=p.keep_fraction, readback=p.readback,
-                                  goal_key=goal_key)
+                                  keep_fraction=p.keep_fraction, rank_by=p.rank_by,
+                                  readback=p.readback, goal_key=goal_key)

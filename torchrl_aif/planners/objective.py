@@ -37,6 +37,9 @@ __all__ = [
     "select_plan",
 ]
 
+#: what the selection rule ranks candidates by (:attr:`GoalFreeEnergy.rank_by`)
+RANK_BY = ("free_energy", "goal")
+
 
 def _section(name: str):
     """A profiler label for eager runs (``torch.compile`` ignores them; skip them there)."""
@@ -225,6 +228,11 @@ class GoalFreeEnergy:
             Eq. (6) with the model's prior as it is.
         keep_fraction (float): :func:`select_plan`'s kept share of plans. Default: 0.5.
         max_rows (int | None): most states per decoder call. Default: 512.
+        rank_by (str): what :func:`select_plan` keeps the lowest ``keep_fraction`` of:
+            ``"free_energy"`` (default), the plan's ``F`` with its KLs; or ``"goal"``, its
+            goal term ``-sum_tau c_tau log p(x_goal | ...)`` alone. The paper's appendix
+            A.2.3 says "filtered out the half with higher free energies for goal
+            observation", which reads either way.
 
     Examples:
         >>> from torchrl_aif.modules import VariationalRNN
@@ -239,11 +247,12 @@ class GoalFreeEnergy:
 
     def __init__(self, world_model: VariationalRNN, horizon: int = 8, goal_weight: float = 1.0,
                  keep_fraction: float = 0.5, max_rows: int | None = 512,
-                 prior_min_scale: float = 0.0):
+                 prior_min_scale: float = 0.0, rank_by: str = "free_energy"):
         self.world_model = world_model
         self.horizon, self.goal_weight = horizon, goal_weight
         self.prior_min_scale = prior_min_scale
         self.keep_fraction, self.max_rows = keep_fraction, max_rows
+        self.rank_by = rank_by
 
     # validated settings (a bad value fails when set, naming the setting)
     horizon = Validated.positive_int()
@@ -252,6 +261,7 @@ class GoalFreeEnergy:
                                 "a finite number >= 0")
     keep_fraction = Validated(float, lambda v: 0.0 < v <= 1.0, "in (0, 1]")
     max_rows = Validated.positive_int(optional=True, name="max_decoder_rows")
+    rank_by = Validated(str, lambda v: v in RANK_BY, "'free_energy' or 'goal'")
 
     def targets(self, observation: torch.Tensor, goal: torch.Tensor) -> torch.Tensor:
         """:func:`plan_targets` over this horizon."""
@@ -267,10 +277,12 @@ class GoalFreeEnergy:
                                 prior_min_scale=self.prior_min_scale)
 
     def select(self, fe: PlanFreeEnergy) -> torch.Tensor:
-        """The chosen plan per env (:func:`select_plan` on ``fe``)."""
-        return select_plan(fe.total, fe.goal_weights, self.keep_fraction)
+        """The chosen plan per env (:func:`select_plan` on ``fe``, ranked by ``rank_by``)."""
+        score = fe.total if self.rank_by == "free_energy" else fe.goal_nll
+        return select_plan(score, fe.goal_weights, self.keep_fraction)
 
     def __repr__(self) -> str:
         return (f"GoalFreeEnergy(horizon={self.horizon}, goal_weight={self.goal_weight}, "
                 f"prior_min_scale={self.prior_min_scale}, "
-                f"keep_fraction={self.keep_fraction}, max_rows={self.max_rows})")
+                f"keep_fraction={self.keep_fraction}, rank_by={self.rank_by!r}, "
+                f"max_rows={self.max_rows})")
