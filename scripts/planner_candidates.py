@@ -39,7 +39,7 @@ def main(argv=None):
     parser.add_argument("--keep-fraction", type=float, default=0.5,
                         help="the selection rule's kept share (0.5: the paper's lower half)")
     parser.add_argument("--rank-by", choices=("free_energy", "goal"), default="free_energy",
-                        help="what the kept share is lowest in (free_energy: F; goal: its goal term)")
+                        help="what the kept share is lowest in (F, or the goal term)")
     parser.add_argument("--goal-weight", type=float, default=1.0,
                         help="beta on the goal term of F (1: Eq. (6))")
     parser.add_argument("--prior-min-scale", type=float, default=0.0,

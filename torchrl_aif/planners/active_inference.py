@@ -237,7 +237,8 @@ class ActiveInferencePlanner(LatentPlannerBase):
         **keys,
     ):
         super().__init__(world_model, horizon=horizon, keep_fraction=keep_fraction,
-                         rank_by=rank_by, goal_weight=goal_weight, prior_min_scale=prior_min_scale, **keys)
+                         rank_by=rank_by, goal_weight=goal_weight,
+                         prior_min_scale=prior_min_scale, **keys)
         if not (math.isfinite(lr) and lr > 0) or not 0.0 <= decay < 1.0:
             raise ValueError(f"need lr > 0 and decay in [0, 1), got lr={lr}, decay={decay}")
         self.num_candidates, self.iterations = num_candidates, iterations

@@ -92,7 +92,8 @@ class CEMLatentPlanner(LatentPlannerBase):
         **keys,
     ):
         super().__init__(world_model, horizon=horizon, keep_fraction=keep_fraction,
-                         rank_by=rank_by, goal_weight=goal_weight, prior_min_scale=prior_min_scale, **keys)
+                         rank_by=rank_by, goal_weight=goal_weight,
+                         prior_min_scale=prior_min_scale, **keys)
         self.population, self.num_elites = population, num_elites
         self.generations = generations
         if num_elites > population:
