@@ -27,6 +27,7 @@ import torch
 from torchrl_aif.envs.torchrl_env import unwrap_maze
 from torchrl_aif.evaluation import action_grid, latent_action_agreement, maze_candidate_frames
 from torchrl_aif.planners.config import PlannerConfig, make_planner
+from torchrl_aif.planners.objective import RANK_BY
 from torchrl_aif.trainers.maze import load_agent_or_run, make_eval_env
 
 
@@ -38,7 +39,7 @@ def main(argv=None):
     parser.add_argument("--prior-init-fraction", type=float, default=0.0)
     parser.add_argument("--keep-fraction", type=float, default=0.5,
                         help="the selection rule's kept share (0.5: the paper's lower half)")
-    parser.add_argument("--rank-by", choices=("free_energy", "goal"), default="free_energy",
+    parser.add_argument("--rank-by", choices=RANK_BY, default="free_energy",
                         help="what the kept share is lowest in (F, or the goal term)")
     parser.add_argument("--goal-weight", type=float, default=1.0,
                         help="beta on the goal term of F (1: Eq. (6))")

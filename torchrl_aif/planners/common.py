@@ -51,8 +51,7 @@ class LatentPlannerBase(TensorDictModuleBase):
     The objective, Eq. (6), and the selection rule are one
     :class:`~torchrl_aif.planners.objective.GoalFreeEnergy`, :attr:`free_energy`; the
     planner's ``horizon``, ``goal_weight``, ``keep_fraction``, ``rank_by`` and
-    ``max_decoder_rows`` read and
-    write its settings.
+    ``max_decoder_rows`` read and write its settings.
     """
 
     def __init__(

@@ -261,7 +261,7 @@ class GoalFreeEnergy:
                                 "a finite number >= 0")
     keep_fraction = Validated(float, lambda v: 0.0 < v <= 1.0, "in (0, 1]")
     max_rows = Validated.positive_int(optional=True, name="max_decoder_rows")
-    rank_by = Validated(str, lambda v: v in RANK_BY, "'free_energy' or 'goal'")
+    rank_by = Validated(str, lambda v: v in RANK_BY, " or ".join(map(repr, RANK_BY)))
 
     def targets(self, observation: torch.Tensor, goal: torch.Tensor) -> torch.Tensor:
         """:func:`plan_targets` over this horizon."""
