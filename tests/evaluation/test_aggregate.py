@@ -66,3 +66,81 @@ def test_plot_learning_curves_draws_one_band_for_runs_of_different_configs(tmp_p
         [sys.executable, str(ROOT / "recipes" / "plot_learning_curves.py"), str(runs[0]),
          "--one-band", " "], capture_output=True, text=True, timeout=300)
     assert empty.returncode == 2 and "non-empty label" in empty.stderr
+
+
+def _evaluation(root: Path, name: str, policy: str, agent: str, records: list[tuple[int, bool, int,
+                bool]], seed: int = 30000) -> Path:
+    """An out_dir in the layout ``maze_goal_directed.py`` writes, with one policy's result:
+    ``records`` are ``(goal_index, success, steps, wrong_goal_first)``."""
+    rows = [{"goal_index": g, "success": s, "steps": n, "wrong_goal_first": w}
+            for g, s, n, w in records]
+    won = [r["steps"] for r in rows if r["success"]]
+    summary = {"episodes": len(rows), "success_rate": sum(r["success"] for r in rows) / len(rows),
+               "steps_to_success": sum(won) / len(won),
+               "wrong_goal_first_rate": sum(r["wrong_goal_first"] for r in rows) / len(rows)}
+    out = root / name
+    out.mkdir(parents=True)
+    (out / "goal_directed.json").write_text(json.dumps({
+        "run": agent, "training_frames": 100, "episodes": len(rows), "seed": seed,
+        "goals": ["south_east", "north_west"], policy: summary,
+        "records": {policy.replace("_", "-"): rows}}))
+    return out
+
+
+def test_seed_table_rows_ratio_and_targets(tmp_path):
+    from torchrl_aif.evaluation.aggregate import seed_table, seed_table_markdown
+
+    # seed a: habit 2 of 2 in 10 steps, plans 2 of 2 in 6 (0.6x); seed b: habit 3 of 4 in
+    # 8 steps, plans 4 of 4 in 6 with one wrong goal first (0.75x)
+    ev = _evaluation
+    hab = [ev(tmp_path, "ha", "habitual", "a.pt", [(0, True, 10, True), (1, True, 10, False)]),
+           ev(tmp_path, "hb", "habitual", "b.pt", [(0, True, 8, False), (0, True, 8, False),
+                                                  (1, True, 8, True), (1, False, 40, False)])]
+    gd = [ev(tmp_path, "ga", "goal_directed", "a.pt", [(0, True, 6, False), (1, True, 6, False)]),
+          ev(tmp_path, "gb", "goal_directed", "b.pt", [(0, True, 6, True), (0, True, 6, False),
+                                                       (1, True, 6, False), (1, True, 6, False)])]
+    table = seed_table(hab, gd)
+    a, b = table["rows"]
+    assert a["steps_ratio"] == pytest.approx(0.6) and b["steps_ratio"] == pytest.approx(0.75)
+    assert b["habit"]["per_goal"] == {"south_east": [2, 2], "north_west": [1, 2]}
+    assert a["meets"] and not b["meets"]  # b: habit 0.75 < 0.8, wrong goal first 0.25 > 0.10
+    assert table["mean"]["steps_ratio"] == pytest.approx((0.675, 0.075))
+    assert table["mean"]["habit_success"][0] == pytest.approx(0.875)
+    assert table["met"] == {"habit_each": False, "habit_mean": False, "goal_directed_each": True,
+                            "wrong_goal_first_each": False, "steps_ratio_mean": True}
+    text = seed_table_markdown(table)
+    assert "| a.pt | 1.00 / 10.00 / 0.50 (2; south_east 1 of 1, north_west 1 of 1) |" in text
+    assert "0.68 ± 0.07x" in text and "habit_mean (>= 0.9): MISSED" in text
+
+    assert seed_table(hab, gd, targets={"wrong_goal_first_each": 0.3})["met"][
+        "wrong_goal_first_each"]
+    with pytest.raises(ValueError, match="unknown targets"):
+        seed_table(hab, gd, targets={"habit": 0.8})
+    with pytest.raises(ValueError, match="not the same agent"):
+        seed_table(hab, gd[::-1])
+    with pytest.raises(ValueError, match="one habitual and one goal-directed result per seed"):
+        seed_table(hab, gd[:1])
+    with pytest.raises(ValueError, match="holds no 'goal_directed' result"):
+        seed_table(hab, hab)
+    with pytest.raises(FileNotFoundError, match="missing or not JSON"):
+        seed_table([tmp_path / "none"], gd[:1])
+    other_seed = _evaluation(tmp_path, "gc", "goal_directed", "a.pt", [(0, True, 6, False)],
+                             seed=10000)
+    with pytest.raises(ValueError, match="same test episodes"):
+        seed_table(hab[:1], [other_seed])
+
+
+def test_seed_table_script_prints_the_table_and_writes_json(tmp_path):
+    hab = _evaluation(tmp_path, "h", "habitual", "a.pt", [(0, True, 10, False)])
+    gd = _evaluation(tmp_path, "g", "goal_directed", "a.pt", [(0, True, 5, False)])
+    out = subprocess.run([sys.executable, str(ROOT / "scripts" / "seed_table.py"), "--habitual",
+                          str(hab), "--goal-directed", str(gd), "--json", str(tmp_path / "t.json")],
+                         capture_output=True, text=True, timeout=120, cwd=ROOT,
+                         env={**os.environ, "PYTHONPATH": str(ROOT)})
+    assert out.returncode == 0, out.stderr
+    assert "| a.pt |" in out.stdout and "0.50x" in out.stdout
+    assert json.loads((tmp_path / "t.json").read_text())["rows"][0]["steps_ratio"] == 0.5
+    bad = subprocess.run([sys.executable, str(ROOT / "scripts" / "seed_table.py"), "--habitual",
+                          str(gd), "--goal-directed", str(gd)], capture_output=True, text=True,
+                         timeout=120, cwd=ROOT, env={**os.environ, "PYTHONPATH": str(ROOT)})
+    assert bad.returncode == 2 and "holds no 'habitual' result" in bad.stderr

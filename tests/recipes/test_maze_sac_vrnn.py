@@ -297,6 +297,12 @@ def test_smoke_preset_runs_end_to_end_and_writes_its_outputs(tmp_path):
     assert list(only["records"]) == ["habitual"]
     assert (untimed({"h": only["records"]["habitual"][:2]})
             == untimed({"h": result["records"]["habitual"]}))  # the same seeds
+    # the two outputs make one row of a seeds table (scripts/seed_table.py)
+    from torchrl_aif.evaluation.aggregate import seed_table
+    row, = seed_table([hab_dir], [out_dir])["rows"]
+    assert row["agent"] == str(run_dir) and row["habit"]["seed"] == row["goal_directed"]["seed"]
+    assert row["habit"]["success_rate"] == only["habitual"]["success_rate"]
+    assert sum(n for _, n in row["goal_directed"]["per_goal"].values()) == 3
     out = subprocess.run(gd[:3] + ["skip_goal_directed=true", "skip_habitual=true",
                                    f"out_dir={hab_dir}"],
                          capture_output=True, text=True, timeout=300, env=ENV, cwd=ROOT)

@@ -18,8 +18,9 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["aggregate_runs", "find_runs", "load_curve", "load_run_row", "mean_sem",
-           "plot_curves_by_group", "write_summary"]
+__all__ = ["SEED_TARGETS", "aggregate_runs", "find_runs", "load_curve", "load_policy_evaluation",
+           "load_run_row", "mean_sem", "plot_curves_by_group", "seed_table",
+           "seed_table_markdown", "write_summary"]
 
 #: Summary fields of ``evaluation.json`` / ``goal_directed.json`` reported per run.
 POLICY_METRICS = ("success_rate", "steps_to_success", "wrong_goal_first_rate",
@@ -255,3 +256,120 @@ def write_summary(summary: dict, out_dir: str | Path, curves: Sequence[str] = (
         except ValueError:
             pass  # no run logged this metric
     return written
+
+
+#: The per-seed and mean targets of a seeds table (:func:`seed_table`): habit success at
+#: least ``habit_each`` in every seed and ``habit_mean`` on average; goal-directed success at
+#: least ``goal_directed_each`` and wrong goal first at most ``wrong_goal_first_each`` in every
+#: seed; goal-directed steps to success at most ``steps_ratio_mean`` times the habit's
+#: (mean over seeds of the per-seed ratios).
+SEED_TARGETS = {"habit_each": 0.8, "habit_mean": 0.9, "goal_directed_each": 0.9,
+                "wrong_goal_first_each": 0.10, "steps_ratio_mean": 0.7}
+
+
+def load_policy_evaluation(path: str | Path, policy: str) -> dict:
+    """One policy's result from the goal-directed recipe's output (``goal_directed.json`` or
+    the directory holding it): its summary fields plus ``agent``, ``seed`` (of the test
+    episodes), ``training_frames`` and ``per_goal`` (``{goal name: [reached, episodes]}``,
+    from the episode records).
+
+    ``policy``: ``"habitual"`` or ``"goal_directed"``."""
+    path = Path(path)
+    if path.is_dir():
+        path = path / "goal_directed.json"
+    data = _read_json(path)
+    if data is None:
+        raise FileNotFoundError(f"{path} is missing or not JSON (the output of "
+                                "recipes/maze_goal_directed.py)")
+    if policy not in data:
+        raise ValueError(f"{path} holds no {policy!r} result (it has "
+                         f"{sorted(k for k in ('habitual', 'goal_directed') if k in data)}; "
+                         "skip_habitual= / skip_goal_directed= leave one out)")
+    records = (data.get("records") or {}).get(policy.replace("_", "-"), [])
+    names = data.get("goals") or []
+    per_goal: dict[str, list[int]] = {}
+    for r in records:
+        g = r["goal_index"]
+        name = names[g] if g < len(names) else str(g)
+        reached, n = per_goal.get(name, [0, 0])
+        per_goal[name] = [reached + bool(r["success"]), n + 1]
+    return {**data[policy], "agent": data.get("run"), "seed": data.get("seed"),
+            "training_frames": data.get("training_frames"), "per_goal": per_goal,
+            "path": str(path)}
+
+
+def seed_table(habitual: Sequence[str | Path], goal_directed: Sequence[str | Path],
+               targets: dict | None = None) -> dict:
+    """Per-seed rows and the statistics over seeds of a design's test results, checked
+    against ``targets`` (default :data:`SEED_TARGETS`).
+
+    ``habitual[i]`` and ``goal_directed[i]`` are the outputs of the goal-directed recipe for
+    the same agent on the same test episodes (``seed=``), the first with the habit's result,
+    the second with the plans'. Returns ``{"rows": [...], "mean": {...}, "targets": {...},
+    "met": {target: bool}}``; each row has ``habit`` and ``goal_directed`` (see
+    :func:`load_policy_evaluation`), ``steps_ratio`` (goal-directed over habit steps to
+    success) and ``meets`` (the per-seed targets, all met)."""
+    targets = {**SEED_TARGETS, **(targets or {})}
+    unknown = set(targets) - set(SEED_TARGETS)
+    if unknown:
+        raise ValueError(f"unknown targets {sorted(unknown)}; known: {sorted(SEED_TARGETS)}")
+    if len(habitual) != len(goal_directed) or not habitual:
+        raise ValueError(f"need one habitual and one goal-directed result per seed, got "
+                         f"{len(habitual)} and {len(goal_directed)}")
+    rows = []
+    for h_path, g_path in zip(habitual, goal_directed, strict=True):
+        h = load_policy_evaluation(h_path, "habitual")
+        g = load_policy_evaluation(g_path, "goal_directed")
+        if h["agent"] != g["agent"] or h["seed"] != g["seed"]:
+            raise ValueError(f"{h['path']} ({h['agent']}, seed {h['seed']}) and {g['path']} "
+                             f"({g['agent']}, seed {g['seed']}) are not the same agent on the "
+                             "same test episodes")
+        ratio = g["steps_to_success"] / h["steps_to_success"]
+        meets = (h["success_rate"] >= targets["habit_each"]
+                 and g["success_rate"] >= targets["goal_directed_each"]
+                 and g["wrong_goal_first_rate"] <= targets["wrong_goal_first_each"])
+        rows.append({"agent": h["agent"], "habit": h, "goal_directed": g,
+                     "steps_ratio": ratio, "meets": bool(meets)})
+    fields = {"habit_success": ("habit", "success_rate"),
+              "habit_steps": ("habit", "steps_to_success"),
+              "goal_directed_success": ("goal_directed", "success_rate"),
+              "goal_directed_steps": ("goal_directed", "steps_to_success"),
+              "wrong_goal_first": ("goal_directed", "wrong_goal_first_rate")}
+    mean = {k: mean_sem([r[p][f] for r in rows]) for k, (p, f) in fields.items()}
+    mean["steps_ratio"] = mean_sem([r["steps_ratio"] for r in rows])
+    met = {"habit_each": all(r["habit"]["success_rate"] >= targets["habit_each"] for r in rows),
+           "habit_mean": mean["habit_success"][0] >= targets["habit_mean"],
+           "goal_directed_each": all(r["goal_directed"]["success_rate"]
+                                     >= targets["goal_directed_each"] for r in rows),
+           "wrong_goal_first_each": all(r["goal_directed"]["wrong_goal_first_rate"]
+                                        <= targets["wrong_goal_first_each"] for r in rows),
+           "steps_ratio_mean": mean["steps_ratio"][0] <= targets["steps_ratio_mean"]}
+    return {"rows": rows, "mean": mean, "targets": targets, "met": met}
+
+
+def seed_table_markdown(table: dict) -> str:
+    """:func:`seed_table`'s result as a Markdown table: one row per seed (success / steps /
+    wrong goal first, episodes, per goal), the mean ± s.e.m. row and the targets."""
+    def goals(p):
+        return ", ".join(f"{k} {a} of {n}" for k, (a, n) in p["per_goal"].items())
+
+    lines = ["| agent | habitual (episodes; per goal) | goal-directed (episodes; per goal) "
+             "| GD / habit steps | per-seed targets |", "|---|---|---|---|---|"]
+    for r in table["rows"]:
+        h, g = r["habit"], r["goal_directed"]
+        lines.append(
+            f"| {r['agent']} | {h['success_rate']:.2f} / {h['steps_to_success']:.2f} / "
+            f"{h['wrong_goal_first_rate']:.2f} ({h['episodes']}; {goals(h)}) | "
+            f"{g['success_rate']:.2f} / {g['steps_to_success']:.2f} / "
+            f"{g['wrong_goal_first_rate']:.2f} ({g['episodes']}; {goals(g)}) | "
+            f"{r['steps_ratio']:.2f}x | {'met' if r['meets'] else 'missed'} |")
+    m = {k: f"{v[0]:.2f} ± {v[1]:.2f}" for k, v in table["mean"].items()}
+    lines.append(f"| mean ± s.e.m., {len(table['rows'])} seeds | {m['habit_success']} / "
+                 f"{m['habit_steps']} | {m['goal_directed_success']} / "
+                 f"{m['goal_directed_steps']} / {m['wrong_goal_first']} | "
+                 f"{m['steps_ratio']}x | |")
+    t = table["targets"]
+    lines += ["", "targets: " + "; ".join(
+        f"{k} ({'>=' if k.startswith(('habit', 'goal')) else '<='} {t[k]}): "
+        f"{'met' if ok else 'MISSED'}" for k, ok in table["met"].items())]
+    return "\n".join(lines)
