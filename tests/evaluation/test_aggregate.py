@@ -72,7 +72,8 @@ def _evaluation(root: Path, name: str, policy: str, agent: str, records: list[tu
                 bool]], seed: int = 30000) -> Path:
     """An out_dir in the layout ``maze_goal_directed.py`` writes, with one policy's result:
     ``records`` are ``(goal_index, success, steps, wrong_goal_first)``."""
-    rows = [{"goal_index": g, "success": s, "steps": n, "wrong_goal_first": w}
+    rows = [{"goal_index": g, "success": s, "steps": n, "wrong_goal_first": w,
+             "positions": [[0.0, 0.0], [0.0, 2.0], [0.0, 3.0]]}  # moves of 2 and 1
             for g, s, n, w in records]
     won = [r["steps"] for r in rows if r["success"]]
     summary = {"episodes": len(rows), "success_rate": sum(r["success"] for r in rows) / len(rows),
@@ -103,6 +104,7 @@ def test_seed_table_rows_ratio_and_targets(tmp_path):
     a, b = table["rows"]
     assert a["steps_ratio"] == pytest.approx(0.6) and b["steps_ratio"] == pytest.approx(0.75)
     assert b["habit"]["per_goal"] == {"south_east": [2, 2], "north_west": [1, 2]}
+    assert b["habit"]["move_per_step"] == pytest.approx(1.5)
     assert a["meets"] and not b["meets"]  # b: habit 0.75 < 0.8, wrong goal first 0.25 > 0.10
     assert table["mean"]["steps_ratio"] == pytest.approx((0.675, 0.075))
     assert table["mean"]["habit_success"][0] == pytest.approx(0.875)
@@ -110,6 +112,7 @@ def test_seed_table_rows_ratio_and_targets(tmp_path):
                             "wrong_goal_first_each": False, "steps_ratio_mean": True}
     text = seed_table_markdown(table)
     assert "| a.pt | 1.00 / 10.00 / 0.50 (2; south_east 1 of 1, north_west 1 of 1) |" in text
+    assert "| 0.60x | 1.50 / 1.50 | met |" in text
     assert "0.68 ± 0.07x" in text and "habit_mean (>= 0.9): MISSED" in text
 
     assert seed_table(hab, gd, targets={"wrong_goal_first_each": 0.3})["met"][

@@ -270,8 +270,9 @@ SEED_TARGETS = {"habit_each": 0.8, "habit_mean": 0.9, "goal_directed_each": 0.9,
 def load_policy_evaluation(path: str | Path, policy: str) -> dict:
     """One policy's result from the goal-directed recipe's output (``goal_directed.json`` or
     the directory holding it): its summary fields plus ``agent``, ``seed`` (of the test
-    episodes), ``training_frames`` and ``per_goal`` (``{goal name: [reached, episodes]}``,
-    from the episode records).
+    episodes), ``training_frames``, ``per_goal`` (``{goal name: [reached, episodes]}``, from
+    the episode records) and ``move_per_step`` (the robot's mean displacement per env step
+    over every episode, from the recorded positions: how fast it moves, whatever the route).
 
     ``policy``: ``"habitual"`` or ``"goal_directed"``."""
     path = Path(path)
@@ -288,6 +289,8 @@ def load_policy_evaluation(path: str | Path, policy: str) -> dict:
     records = (data.get("records") or {}).get(policy.replace("_", "-"), [])
     names = data.get("goals") or []
     per_goal: dict[str, list[int]] = {}
+    moves = [np.linalg.norm(np.diff(np.asarray(r["positions"], float), axis=0), axis=1)
+             for r in records if len(r.get("positions") or ()) > 1]
     for r in records:
         g = r["goal_index"]
         name = names[g] if g < len(names) else str(g)
@@ -295,6 +298,7 @@ def load_policy_evaluation(path: str | Path, policy: str) -> dict:
         per_goal[name] = [reached + bool(r["success"]), n + 1]
     return {**data[policy], "agent": data.get("run"), "seed": data.get("seed"),
             "training_frames": data.get("training_frames"), "per_goal": per_goal,
+            "move_per_step": float(np.concatenate(moves).mean()) if moves else math.nan,
             "path": str(path)}
 
 
@@ -337,6 +341,8 @@ def seed_table(habitual: Sequence[str | Path], goal_directed: Sequence[str | Pat
               "wrong_goal_first": ("goal_directed", "wrong_goal_first_rate")}
     mean = {k: mean_sem([r[p][f] for r in rows]) for k, (p, f) in fields.items()}
     mean["steps_ratio"] = mean_sem([r["steps_ratio"] for r in rows])
+    mean["habit_move"] = mean_sem([r["habit"]["move_per_step"] for r in rows])
+    mean["goal_directed_move"] = mean_sem([r["goal_directed"]["move_per_step"] for r in rows])
     met = {"habit_each": all(r["habit"]["success_rate"] >= targets["habit_each"] for r in rows),
            "habit_mean": mean["habit_success"][0] >= targets["habit_mean"],
            "goal_directed_each": all(r["goal_directed"]["success_rate"]
@@ -354,7 +360,8 @@ def seed_table_markdown(table: dict) -> str:
         return ", ".join(f"{k} {a} of {n}" for k, (a, n) in p["per_goal"].items())
 
     lines = ["| agent | habitual (episodes; per goal) | goal-directed (episodes; per goal) "
-             "| GD / habit steps | per-seed targets |", "|---|---|---|---|---|"]
+             "| GD / habit steps | move per step, habit / GD | per-seed targets |",
+             "|---|---|---|---|---|---|"]
     for r in table["rows"]:
         h, g = r["habit"], r["goal_directed"]
         lines.append(
@@ -362,12 +369,13 @@ def seed_table_markdown(table: dict) -> str:
             f"{h['wrong_goal_first_rate']:.2f} ({h['episodes']}; {goals(h)}) | "
             f"{g['success_rate']:.2f} / {g['steps_to_success']:.2f} / "
             f"{g['wrong_goal_first_rate']:.2f} ({g['episodes']}; {goals(g)}) | "
-            f"{r['steps_ratio']:.2f}x | {'met' if r['meets'] else 'missed'} |")
+            f"{r['steps_ratio']:.2f}x | {h['move_per_step']:.2f} / {g['move_per_step']:.2f} | "
+            f"{'met' if r['meets'] else 'missed'} |")
     m = {k: f"{v[0]:.2f} ± {v[1]:.2f}" for k, v in table["mean"].items()}
     lines.append(f"| mean ± s.e.m., {len(table['rows'])} seeds | {m['habit_success']} / "
                  f"{m['habit_steps']} | {m['goal_directed_success']} / "
                  f"{m['goal_directed_steps']} / {m['wrong_goal_first']} | "
-                 f"{m['steps_ratio']}x | |")
+                 f"{m['steps_ratio']}x | {m['habit_move']} / {m['goal_directed_move']} | |")
     t = table["targets"]
     lines += ["", "targets: " + "; ".join(
         f"{k} ({'>=' if k.startswith(('habit', 'goal')) else '<='} {t[k]}): "
