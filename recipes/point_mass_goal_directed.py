@@ -133,6 +133,7 @@ class ModelConfig:
     # (README "Design decisions"; the maze's model.latent_coverage_*); 0: off
     latent_coverage_weight: float = 0.0
     latent_coverage_samples: int = 8
+    latent_coverage_target: Literal["box", "edge"] = "box"
     # the maze's model.latent_agreement_weight; 0: off
     latent_agreement_weight: float = 0.0
 
@@ -289,6 +290,7 @@ def make_agent(cfg: Config, obs_dim: int) -> HabitualAgent:
                           acting_predictive_weight=m.acting_predictive_weight,
                           latent_coverage_weight=m.latent_coverage_weight,
                           latent_coverage_samples=m.latent_coverage_samples,
+                          latent_coverage_target=m.latent_coverage_target,
                           latent_agreement_weight=m.latent_agreement_weight,
                           target_entropy=(o.target_entropy if o.target_entropy is not None
                                           else -2.0 * (1.0 - math.log(cfg.env.max_step))))

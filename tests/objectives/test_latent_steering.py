@@ -340,7 +340,54 @@ def test_minimising_latent_coverage_makes_the_first_action_answer_the_latent():
     assert float(torch.tanh(mu).std(0).min()) > 0.4
 
 
+def test_box_edge_uniform_lies_on_the_edge_with_every_face_equally_likely():
+    from torchrl_aif.objectives.sac import box_edge_uniform
+
+    torch.manual_seed(0)
+    x = box_edge_uniform(torch.zeros(40000, 3))
+    assert x.shape == (40000, 3) and bool((x.abs().amax(-1) == 1).all())
+    # each of the 6 faces (dimension d at +1 or -1) holds 1/6 of the points
+    for d in range(3):
+        for s in (1.0, -1.0):
+            assert float((x[:, d] == s).float().mean()) == pytest.approx(1 / 6, abs=0.01)
+    # on a face the other coordinates are uniform in [-1, 1]: mean 0, variance 1/3
+    other = x[x[:, 0] == 1][:, 1:]
+    assert float(other.mean()) == pytest.approx(0.0, abs=0.02)
+    assert float(other.var()) == pytest.approx(1 / 3, abs=0.02)
+    # mean norm in 2-D: 1.1478 on the edge against 0.7652 inside (the box target)
+    assert float(box_edge_uniform(torch.zeros(40000, 2)).norm(dim=-1).mean()) == pytest.approx(
+        1.1478, abs=0.01)
+
+
+def test_edge_coverage_drives_the_answers_to_box_latents_to_full_speed():
+    """Minimised with the edge target, the actor's moves for box latents go to the box's edge
+    (max-norm near 1); with the box target they spread inside it (mean norm ~0.77)."""
+    norms = {}
+    for target in ("box", "edge"):
+        torch.manual_seed(1)
+        agent = _agent(latent_coverage_weight=1.0, latent_coverage_samples=16,
+                       latent_coverage_target=target)
+        loss, wm = agent.loss, agent.world_model
+        h, c = wm.initial_state((B * T,), torch.device("cpu"))
+        opt = torch.optim.Adam(list(agent.actor.parameters()) + list(wm.rnn.parameters()),
+                               lr=3e-3)
+        for _ in range(600):
+            opt.zero_grad()
+            loss.latent_coverage(h, c).backward()
+            opt.step()
+        with torch.no_grad():
+            z = torch.rand(256, Z) * 2 - 1
+            mu, _ = agent.actor(wm.rnn(z, h[:1].expand(256, H), c[:1].expand(256, H))[0])
+        a = torch.tanh(mu)
+        norms[target] = (float(a.norm(dim=-1).mean()), float(a.abs().amax(-1).mean()))
+    # uniform in the unit box: mean norm 0.765, mean max-norm 2/3; on its edge 1.148 and 1
+    assert norms["box"][0] == pytest.approx(0.765, abs=0.05), norms
+    assert norms["box"][1] == pytest.approx(2 / 3, abs=0.05), norms
+    assert norms["edge"][0] > 1.0 and norms["edge"][1] > 0.85, norms
+
+
 @pytest.mark.parametrize("kwargs, match", [
+    ({"latent_coverage_target": "ring"}, "latent_coverage_target must be one of"),
     ({"latent_coverage_weight": -1.0}, "latent_coverage_weight"),
     ({"latent_coverage_weight": float("inf")}, "latent_coverage_weight"),
     ({"latent_coverage_samples": 1}, "latent_coverage_samples"),

@@ -110,6 +110,11 @@ def test_model_latent_coverage_samples_reach_the_loss_and_are_validated():
     assert _smoke_agent("model.latent_coverage_samples=16").loss.latent_coverage_samples == 16
     with pytest.raises(ConfigError, match=r"model\.latent_coverage_samples=1 is out of "):
         _smoke_agent("model.latent_coverage_samples=1")
+    assert _smoke_agent().loss.latent_coverage_target == "box"
+    edge = _smoke_agent("model.latent_coverage_target=edge")
+    assert edge.loss.latent_coverage_target == "edge"
+    with pytest.raises(ConfigError, match="latent_coverage_target"):
+        _smoke_agent("model.latent_coverage_target=ring")
 
 
 def test_consistency_warmup_schedules_the_loss_weight_and_is_validated():

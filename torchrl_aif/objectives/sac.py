@@ -20,6 +20,28 @@ from torchrl_aif.objectives.free_energy import FreeEnergyLoss, last_valid, maske
 __all__ = ["JointWorldModelSACLoss", "SACv1Loss", "energy_distance", "n_step_target"]
 
 
+#: the action distributions the latent-coverage term holds the actor's answers to box latents
+#: to: uniform in the unit action box, or uniform on its edge
+COVERAGE_TARGETS = ("box", "edge")
+
+
+def box_edge_uniform(like: torch.Tensor) -> torch.Tensor:
+    """Points uniform on the surface of the unit box ``[-1, 1]^D``, shaped like ``like``
+    (``D = like.shape[-1]``): a face drawn uniformly (each of the ``2D`` faces has the same
+    area), the rest uniform on it. Draws from torch's global generator.
+
+    Examples:
+        >>> x = box_edge_uniform(torch.zeros(1000, 2))
+        >>> bool((x.abs().amax(-1) == 1).all())  # every point on the edge
+        True
+    """
+    point = torch.rand_like(like) * 2 - 1
+    dims = like.shape[-1]
+    face = torch.randint(dims, like.shape[:-1], device=like.device)
+    sign = torch.randint(2, like.shape[:-1], device=like.device).to(like.dtype) * 2 - 1
+    return point.scatter(-1, face.unsqueeze(-1), sign.unsqueeze(-1))
+
+
 def energy_distance(x: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
     """The energy distance between two samples, along dim 0: ``x [K, *batch, D]`` and
     ``y [M, *batch, D]`` give ``[*batch]``.
@@ -295,7 +317,11 @@ class JointWorldModelSACLoss(LossModule):
       move reachable through ``z`` at every state, against the RL loss, for which a latent is
       noise. The habit acts on prior samples, a small part of the box, so the term leaves the
       habit's own moves to RL. It never sees the goal. Gradients reach the actor and the
-      LSTM; the beliefs are constants here.
+      LSTM; the beliefs are constants here. ``latent_coverage_target="edge"`` draws the
+      target actions uniformly on the action box's edge instead (every direction at the
+      largest move the box allows in it): uniform actions in the box average 0.77 of the
+      half-width in 2-D, so the box target also pulls the moves of a plan's latents to half
+      speed, where the habit's own moves are at the edge.
     - ``latent_agreement_weight > 0``: adds ``loss_latent_agreement``, that weight times the
       squared distance (in the unit action box, as the consistency term) between the actor's
       deterministic action on ``LSTM(z, h_{t-1})`` and the action the model reads off its own
@@ -348,8 +374,12 @@ class JointWorldModelSACLoss(LossModule):
                  score_last_next: bool = False, z_key="z",
                  consistency_trains_actor: bool = True, prior_predictive_weight: float = 0.0,
                  acting_predictive_weight: float = 0.0, latent_coverage_weight: float = 0.0,
-                 latent_coverage_samples: int = 8, latent_agreement_weight: float = 0.0):
+                 latent_coverage_samples: int = 8, latent_agreement_weight: float = 0.0,
+                 latent_coverage_target: str = "box"):
         super().__init__()
+        if latent_coverage_target not in COVERAGE_TARGETS:
+            raise ValueError(f"latent_coverage_target must be one of {COVERAGE_TARGETS}, got "
+                             f"{latent_coverage_target!r}")
         if rl_latent not in ("prior", "acting", "hybrid"):
             raise ValueError(f"rl_latent must be 'prior', 'acting' or 'hybrid', got "
                              f"{rl_latent!r}")
@@ -368,6 +398,7 @@ class JointWorldModelSACLoss(LossModule):
         self.sac = sac
         self.latent_coverage_weight = float(latent_coverage_weight)
         self.latent_coverage_samples = latent_coverage_samples
+        self.latent_coverage_target = latent_coverage_target
         self.latent_agreement_weight = float(latent_agreement_weight)
         self.prior_predictive_weight = float(prior_predictive_weight)
         self.acting_predictive_weight = float(acting_predictive_weight)
@@ -457,7 +488,8 @@ class JointWorldModelSACLoss(LossModule):
         """The unweighted latent-coverage term at beliefs ``[*batch, H]`` (see the class
         docstring): the masked mean over states of the energy distance between the actor's
         unit-box actions for ``latent_coverage_samples`` latents uniform in ``[-1, 1]^z`` and
-        as many uniform actions. Draws from torch's global generator."""
+        as many actions uniform in the unit box (``latent_coverage_target="box"``) or on its
+        edge (``"edge"``, :func:`box_edge_uniform`). Draws from torch's global generator."""
         wm, actor = self.world_model, self.sac.actor
         k = self.latent_coverage_samples
         h, c = belief_h.detach(), belief_c.detach()
@@ -466,8 +498,9 @@ class JointWorldModelSACLoss(LossModule):
         feature = wm.steps_from(h, c, share=self.share_state_steps).rnn(z)[0]
         mu, _ = actor(feature)
         action = torch.tanh(mu)  # [k, *batch, A] in the unit box
-        uniform = torch.rand_like(action) * 2 - 1
-        return masked_mean(energy_distance(action, uniform), mask)
+        target = (box_edge_uniform(action) if self.latent_coverage_target == "edge"
+                  else torch.rand_like(action) * 2 - 1)
+        return masked_mean(energy_distance(action, target), mask)
 
     def latent_agreement(self, belief_h: torch.Tensor, belief_c: torch.Tensor,
                          mask: torch.Tensor | None = None) -> torch.Tensor:

@@ -42,7 +42,7 @@ class HabitualAgent(nn.Module):
             scaled action; ``"auto"`` is SAC's ``-|A|``.
         rl_latent, consistency_weight, score_last_next, consistency_trains_actor,
         prior_predictive_weight, acting_predictive_weight, latent_coverage_weight,
-        latent_coverage_samples, latent_agreement_weight: the
+        latent_coverage_samples, latent_coverage_target, latent_agreement_weight: the
             latent-steering options of
             :class:`~torchrl_aif.objectives.JointWorldModelSACLoss` (defaults: the original
             method).
@@ -56,7 +56,7 @@ class HabitualAgent(nn.Module):
                  target_entropy="auto", prior_predictive_weight: float = 0.0,
                  acting_predictive_weight: float = 0.0, latent_coverage_weight: float = 0.0,
                  latent_coverage_samples: int = 8, latent_agreement_weight: float = 0.0,
-                 n_steps: int = 1):
+                 n_steps: int = 1, latent_coverage_target: str = "box"):
         super().__init__()
         feat = world_model.hidden_size
         self.world_model = world_model
@@ -75,6 +75,7 @@ class HabitualAgent(nn.Module):
                                            acting_predictive_weight=acting_predictive_weight,
                                            latent_coverage_weight=latent_coverage_weight,
                                            latent_coverage_samples=latent_coverage_samples,
+                                           latent_coverage_target=latent_coverage_target,
                                            latent_agreement_weight=latent_agreement_weight)
         self.ou_theta = ou_theta
 

@@ -79,6 +79,8 @@ class ModelConfig:
     # action box (an energy distance to uniform actions), weight and latents per state; 0: off
     latent_coverage_weight: float = 0.0
     latent_coverage_samples: int = 8
+    # where the target actions lie: uniform in the action box, or on its edge (full speed)
+    latent_coverage_target: Literal["box", "edge"] = "box"
     # the actor's action for a latent drawn from the planner's box is pulled to the move the
     # model predicts for it (read back through the posterior and the actor), weight; 0: off
     latent_agreement_weight: float = 0.0
@@ -308,6 +310,7 @@ def make_agent(cfg: Config, env) -> HabitualAgent:
                          acting_predictive_weight=m.acting_predictive_weight,
                          latent_coverage_weight=m.latent_coverage_weight,
                          latent_coverage_samples=m.latent_coverage_samples,
+                         latent_coverage_target=m.latent_coverage_target,
                          latent_agreement_weight=m.latent_agreement_weight,
                          n_steps=o.n_steps, target_entropy="auto" if o.target_entropy is None
                          else o.target_entropy).to(cfg.device)
