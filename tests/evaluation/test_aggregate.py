@@ -142,6 +142,7 @@ def test_seed_table_script_prints_the_table_and_writes_json(tmp_path):
                          env={**os.environ, "PYTHONPATH": str(ROOT)})
     assert out.returncode == 0, out.stderr
     assert "| a.pt |" in out.stdout and "0.50x" in out.stdout
+    assert "| mean ± s.e.m., 1 seed | 1.00 / 10.00 |" in out.stdout  # no s.e.m. of one seed
     assert json.loads((tmp_path / "t.json").read_text())["rows"][0]["steps_ratio"] == 0.5
     bad = subprocess.run([sys.executable, str(ROOT / "scripts" / "seed_table.py"), "--habitual",
                           str(gd), "--goal-directed", str(gd)], capture_output=True, text=True,

@@ -371,8 +371,10 @@ def seed_table_markdown(table: dict) -> str:
             f"{g['wrong_goal_first_rate']:.2f} ({g['episodes']}; {goals(g)}) | "
             f"{r['steps_ratio']:.2f}x | {h['move_per_step']:.2f} / {g['move_per_step']:.2f} | "
             f"{'met' if r['meets'] else 'missed'} |")
-    m = {k: f"{v[0]:.2f} ± {v[1]:.2f}" for k, v in table["mean"].items()}
-    lines.append(f"| mean ± s.e.m., {len(table['rows'])} seeds | {m['habit_success']} / "
+    m = {k: f"{v[0]:.2f} ± {v[1]:.2f}" if np.isfinite(v[1]) else f"{v[0]:.2f}"
+         for k, v in table["mean"].items()}  # one seed: no s.e.m.
+    n = len(table["rows"])
+    lines.append(f"| mean ± s.e.m., {n} seed{'s' if n > 1 else ''} | {m['habit_success']} / "
                  f"{m['habit_steps']} | {m['goal_directed_success']} / "
                  f"{m['goal_directed_steps']} / {m['wrong_goal_first']} | "
                  f"{m['steps_ratio']}x | {m['habit_move']} / {m['goal_directed_move']} | |")
