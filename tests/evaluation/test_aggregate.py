@@ -1,6 +1,7 @@
 """Aggregation over run directories: groups by setting, and one named group on request."""
 
 import json
+import math
 import os
 import subprocess
 import sys
@@ -77,7 +78,7 @@ def _evaluation(root: Path, name: str, policy: str, agent: str, records: list[tu
             for g, s, n, w in records]
     won = [r["steps"] for r in rows if r["success"]]
     summary = {"episodes": len(rows), "success_rate": sum(r["success"] for r in rows) / len(rows),
-               "steps_to_success": sum(won) / len(won),
+               "steps_to_success": sum(won) / len(won) if won else None,  # as the recipe writes
                "wrong_goal_first_rate": sum(r["wrong_goal_first"] for r in rows) / len(rows)}
     out = root / name
     out.mkdir(parents=True)
@@ -127,6 +128,11 @@ def test_seed_table_rows_ratio_and_targets(tmp_path):
         seed_table(hab, hab)
     with pytest.raises(FileNotFoundError, match="missing or not JSON"):
         seed_table([tmp_path / "none"], gd[:1])
+    # no success: steps to success is NaN (null in the JSON), so is the ratio; the row misses
+    failed = _evaluation(tmp_path, "gf", "goal_directed", "a.pt", [(0, False, 40, False)] * 2)
+    row, = seed_table(hab[:1], [failed])["rows"]
+    assert math.isnan(row["goal_directed"]["steps_to_success"]) and math.isnan(row["steps_ratio"])
+    assert not row["meets"]
     other_seed = _evaluation(tmp_path, "gc", "goal_directed", "a.pt", [(0, True, 6, False)],
                              seed=10000)
     with pytest.raises(ValueError, match="same test episodes"):

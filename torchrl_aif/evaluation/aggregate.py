@@ -296,7 +296,9 @@ def load_policy_evaluation(path: str | Path, policy: str) -> dict:
         name = names[g] if g < len(names) else str(g)
         reached, n = per_goal.get(name, [0, 0])
         per_goal[name] = [reached + bool(r["success"]), n + 1]
-    return {**data[policy], "agent": data.get("run"), "seed": data.get("seed"),
+    # the recipe writes NaN (steps to success with no success) as null
+    summary = {k: math.nan if v is None else v for k, v in data[policy].items()}
+    return {**summary, "agent": data.get("run"), "seed": data.get("seed"),
             "training_frames": data.get("training_frames"), "per_goal": per_goal,
             "move_per_step": float(np.concatenate(moves).mean()) if moves else math.nan,
             "path": str(path)}
