@@ -1,3 +1,5 @@
+import math
+
 import pytest
 import torch
 
@@ -23,6 +25,9 @@ def test_an_actor_that_ignores_z_has_zero_spread_and_steers_to_one_goal_only():
     assert out["toward_east"] == 1.0 and out["toward_west"] == 0.0
     assert out["reachable_east"] == 1.0 and out["reachable_west"] == 0.0
     assert out["steerable"] == 0.0 and out["prior_toward_east"] == 1.0
+    # every latent's action is (tanh(3), 0): the move is its norm, for box and prior latents
+    assert out["move"] == pytest.approx(math.tanh(3.0), abs=1e-5)
+    assert out["prior_move"] == pytest.approx(math.tanh(3.0), abs=1e-5)
 
 
 def test_an_actor_driven_by_z_reaches_opposite_goals_and_counts_them_disjointly():

@@ -41,11 +41,13 @@ def z_steerability(world_model, actor, observations: torch.Tensor, directions: t
 
     Returns a dict of floats: ``spread`` (mean over states of the norm of the per-dimension
     standard deviation of the action over box latents; 0 means ``z`` is ignored),
-    ``prior_spread``; for each goal ``toward_<g>`` (share of box latents whose action points
-    to ``g``), ``prior_toward_<g>`` (the same for prior samples: the habit's share) and
-    ``reachable_<g>`` (share of states where at least one box latent points to ``g``);
-    ``steerable`` is the share of states at which every goal is reachable, ``toward_least`` the
-    smallest ``toward_<g>`` (how well ``z`` reaches the goal it reaches worst).
+    ``prior_spread``; ``move`` and ``prior_move`` (the mean norm of the action: how fast the
+    latents make the robot move; a plan's latents are box latents); for each goal
+    ``toward_<g>`` (share of box latents whose action points to ``g``), ``prior_toward_<g>``
+    (the same for prior samples: the habit's share) and ``reachable_<g>`` (share of states
+    where at least one box latent points to ``g``); ``steerable`` is the share of states at
+    which every goal is reachable, ``toward_least`` the smallest ``toward_<g>`` (how well ``z``
+    reaches the goal it reaches worst).
 
     Examples:
         >>> from torchrl_aif.modules import TanhGaussianActorHead, VariationalRNN
@@ -53,8 +55,8 @@ def z_steerability(world_model, actor, observations: torch.Tensor, directions: t
         >>> actor = TanhGaussianActorHead(16, 2, action_high=1.0, hidden=(16,))
         >>> out = z_steerability(wm, actor, torch.zeros(3, 2), torch.eye(2).expand(3, 2, 2),
         ...                      num_samples=64)
-        >>> sorted(out)[:3]
-        ['prior_spread', 'prior_toward_goal0', 'prior_toward_goal1']
+        >>> sorted(out)[:4]
+        ['move', 'prior_move', 'prior_spread', 'prior_toward_goal0']
     """
     if observations.ndim < 2:
         raise ValueError(f"observations must be [N, *obs_shape], got {tuple(observations.shape)}")
@@ -86,6 +88,7 @@ def z_steerability(world_model, actor, observations: torch.Tensor, directions: t
                                  belief.c[:, None].expand(-1, num_samples, -1))
         action, _ = actor.sample(h_t, deterministic=True)  # [N, S, A]
         out[f"{name}spread"] = float(action.std(1).norm(dim=-1).mean())
+        out[f"{name}move"] = float(action.norm(dim=-1).mean())
         cos = torch.einsum("nsa,nga->nsg", F.normalize(action, dim=-1), directions)
         hits = cos > cos_threshold  # [N, S, G]
         for g, goal in enumerate(names):

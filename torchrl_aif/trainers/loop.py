@@ -283,7 +283,8 @@ class JointTrainer:
         parts = [f"{name} {summary[key]:{fmt}}" for key, name, fmt in (
             ("success_rate", "eval success", ".2f"), ("steps_to_success", "steps", ".1f"),
             ("wrong_goal_first_rate", "wrong goal first", ".2f"),
-            ("z_spread", "z-spread", ".2f"), ("z_steerable", "z reaches every goal at", ".0%"))
+            ("z_spread", "z-spread", ".2f"), ("z_move", "z-move", ".2f"),
+            ("z_steerable", "z reaches every goal at", ".0%"))
             if isinstance(summary.get(key), (int, float))]
         parts += [f"{k} {self.metrics[k]:.3f}" for k in ("kl", "alpha", "entropy")
                   if k in self.metrics]
