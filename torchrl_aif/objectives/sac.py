@@ -320,8 +320,9 @@ class JointWorldModelSACLoss(LossModule):
       LSTM; the beliefs are constants here. ``latent_coverage_target="edge"`` draws the
       target actions uniformly on the action box's edge instead (every direction at the
       largest move the box allows in it): uniform actions in the box average 0.77 of the
-      half-width in 2-D, so the box target also pulls the moves of a plan's latents to half
-      speed, where the habit's own moves are at the edge.
+      half-width in 2-D, where the habit's own moves are at the edge. (Measured on one maze
+      seed, it makes the actor's answers to box latents fast but not the plans chosen from
+      them: README, Design decisions.)
     - ``latent_agreement_weight > 0``: adds ``loss_latent_agreement``, that weight times the
       squared distance (in the unit action box, as the consistency term) between the actor's
       deterministic action on ``LSTM(z, h_{t-1})`` and the action the model reads off its own
