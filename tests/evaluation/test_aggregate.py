@@ -90,7 +90,7 @@ def _evaluation(root: Path, name: str, policy: str, agent: str, records: list[tu
 
 
 def test_seed_table_rows_ratio_and_targets(tmp_path):
-    from torchrl_aif.evaluation.aggregate import seed_table, seed_table_markdown
+    from torchrl_aif.evaluation.aggregate import SEED_TARGETS, seed_table, seed_table_markdown
 
     # seed a: habit 2 of 2 in 10 steps, plans 2 of 2 in 6 (0.6x); seed b: habit 3 of 4 in
     # 8 steps, plans 4 of 4 in 6 with one wrong goal first (0.75x)
@@ -107,6 +107,9 @@ def test_seed_table_rows_ratio_and_targets(tmp_path):
     assert b["habit"]["per_goal"] == {"south_east": [2, 2], "north_west": [1, 2]}
     assert b["habit"]["move_per_step"] == pytest.approx(1.5)
     assert a["meets"] and not b["meets"]  # b: habit 0.75 < 0.8, wrong goal first 0.25 > 0.10
+    assert b["checks"] == {"habit_each": False, "goal_directed_each": True,
+                           "wrong_goal_first_each": False}
+    assert list(seed_table(hab, gd)["met"]) == list(SEED_TARGETS)  # printed in this order
     assert table["mean"]["steps_ratio"] == pytest.approx((0.675, 0.075))
     assert table["mean"]["habit_success"][0] == pytest.approx(0.875)
     assert table["met"] == {"habit_each": False, "habit_mean": False, "goal_directed_each": True,

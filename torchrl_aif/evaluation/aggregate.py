@@ -314,7 +314,7 @@ def seed_table(habitual: Sequence[str | Path], goal_directed: Sequence[str | Pat
     the second with the plans'. Returns ``{"rows": [...], "mean": {...}, "targets": {...},
     "met": {target: bool}}``; each row has ``habit`` and ``goal_directed`` (see
     :func:`load_policy_evaluation`), ``steps_ratio`` (goal-directed over habit steps to
-    success) and ``meets`` (the per-seed targets, all met)."""
+    success), ``checks`` (each per-seed target: met or not) and ``meets`` (all of them met)."""
     targets = {**SEED_TARGETS, **(targets or {})}
     unknown = set(targets) - set(SEED_TARGETS)
     if unknown:
@@ -331,11 +331,12 @@ def seed_table(habitual: Sequence[str | Path], goal_directed: Sequence[str | Pat
                              f"({g['agent']}, seed {g['seed']}) are not the same agent on the "
                              "same test episodes")
         ratio = g["steps_to_success"] / h["steps_to_success"]
-        meets = (h["success_rate"] >= targets["habit_each"]
-                 and g["success_rate"] >= targets["goal_directed_each"]
-                 and g["wrong_goal_first_rate"] <= targets["wrong_goal_first_each"])
+        checks = {"habit_each": h["success_rate"] >= targets["habit_each"],
+                  "goal_directed_each": g["success_rate"] >= targets["goal_directed_each"],
+                  "wrong_goal_first_each": (g["wrong_goal_first_rate"]
+                                            <= targets["wrong_goal_first_each"])}
         rows.append({"agent": h["agent"], "habit": h, "goal_directed": g,
-                     "steps_ratio": ratio, "meets": bool(meets)})
+                     "steps_ratio": ratio, "checks": checks, "meets": all(checks.values())})
     fields = {"habit_success": ("habit", "success_rate"),
               "habit_steps": ("habit", "steps_to_success"),
               "goal_directed_success": ("goal_directed", "success_rate"),
@@ -345,13 +346,10 @@ def seed_table(habitual: Sequence[str | Path], goal_directed: Sequence[str | Pat
     mean["steps_ratio"] = mean_sem([r["steps_ratio"] for r in rows])
     mean["habit_move"] = mean_sem([r["habit"]["move_per_step"] for r in rows])
     mean["goal_directed_move"] = mean_sem([r["goal_directed"]["move_per_step"] for r in rows])
-    met = {"habit_each": all(r["habit"]["success_rate"] >= targets["habit_each"] for r in rows),
-           "habit_mean": mean["habit_success"][0] >= targets["habit_mean"],
-           "goal_directed_each": all(r["goal_directed"]["success_rate"]
-                                     >= targets["goal_directed_each"] for r in rows),
-           "wrong_goal_first_each": all(r["goal_directed"]["wrong_goal_first_rate"]
-                                        <= targets["wrong_goal_first_each"] for r in rows),
-           "steps_ratio_mean": mean["steps_ratio"][0] <= targets["steps_ratio_mean"]}
+    met = {k: all(r["checks"][k] for r in rows) for k in rows[0]["checks"]}  # every seed
+    met |= {"habit_mean": mean["habit_success"][0] >= targets["habit_mean"],
+            "steps_ratio_mean": mean["steps_ratio"][0] <= targets["steps_ratio_mean"]}
+    met = {k: met[k] for k in SEED_TARGETS}
     return {"rows": rows, "mean": mean, "targets": targets, "met": met}
 
 
