@@ -109,7 +109,7 @@ def test_seed_table_rows_ratio_and_targets(tmp_path):
     assert a["meets"] and not b["meets"]  # b: habit 0.75 < 0.8, wrong goal first 0.25 > 0.10
     assert b["checks"] == {"habit_each": False, "goal_directed_each": True,
                            "wrong_goal_first_each": False}
-    assert list(seed_table(hab, gd)["met"]) == list(SEED_TARGETS)  # printed in this order
+    assert list(table["met"]) == list(SEED_TARGETS)  # printed in this order
     assert table["mean"]["steps_ratio"] == pytest.approx((0.675, 0.075))
     assert table["mean"]["habit_success"][0] == pytest.approx(0.875)
     assert table["met"] == {"habit_each": False, "habit_mean": False, "goal_directed_each": True,

@@ -265,6 +265,15 @@ def write_summary(summary: dict, out_dir: str | Path, curves: Sequence[str] = (
 #: (mean over seeds of the per-seed ratios).
 SEED_TARGETS = {"habit_each": 0.8, "habit_mean": 0.9, "goal_directed_each": 0.9,
                 "wrong_goal_first_each": 0.10, "steps_ratio_mean": 0.7}
+#: the targets of :data:`SEED_TARGETS` that are upper bounds; the others are lower bounds
+_UPPER_BOUNDS = ("wrong_goal_first_each", "steps_ratio_mean")
+
+
+def _within(target: str, value: float, targets: dict) -> bool:
+    """Whether ``value`` meets ``targets[target]`` (at most it for an upper bound, else at
+    least it; NaN meets neither)."""
+    bound = targets[target]
+    return bool(value <= bound) if target in _UPPER_BOUNDS else bool(value >= bound)
 
 
 def load_policy_evaluation(path: str | Path, policy: str) -> dict:
@@ -331,10 +340,10 @@ def seed_table(habitual: Sequence[str | Path], goal_directed: Sequence[str | Pat
                              f"({g['agent']}, seed {g['seed']}) are not the same agent on the "
                              "same test episodes")
         ratio = g["steps_to_success"] / h["steps_to_success"]
-        checks = {"habit_each": h["success_rate"] >= targets["habit_each"],
-                  "goal_directed_each": g["success_rate"] >= targets["goal_directed_each"],
-                  "wrong_goal_first_each": (g["wrong_goal_first_rate"]
-                                            <= targets["wrong_goal_first_each"])}
+        checks = {"habit_each": _within("habit_each", h["success_rate"], targets),
+                  "goal_directed_each": _within("goal_directed_each", g["success_rate"], targets),
+                  "wrong_goal_first_each": _within("wrong_goal_first_each",
+                                                   g["wrong_goal_first_rate"], targets)}
         rows.append({"agent": h["agent"], "habit": h, "goal_directed": g,
                      "steps_ratio": ratio, "checks": checks, "meets": all(checks.values())})
     fields = {"habit_success": ("habit", "success_rate"),
@@ -347,8 +356,8 @@ def seed_table(habitual: Sequence[str | Path], goal_directed: Sequence[str | Pat
     mean["habit_move"] = mean_sem([r["habit"]["move_per_step"] for r in rows])
     mean["goal_directed_move"] = mean_sem([r["goal_directed"]["move_per_step"] for r in rows])
     met = {k: all(r["checks"][k] for r in rows) for k in rows[0]["checks"]}  # every seed
-    met |= {"habit_mean": mean["habit_success"][0] >= targets["habit_mean"],
-            "steps_ratio_mean": mean["steps_ratio"][0] <= targets["steps_ratio_mean"]}
+    met |= {"habit_mean": _within("habit_mean", mean["habit_success"][0], targets),
+            "steps_ratio_mean": _within("steps_ratio_mean", mean["steps_ratio"][0], targets)}
     met = {k: met[k] for k in SEED_TARGETS}
     return {"rows": rows, "mean": mean, "targets": targets, "met": met}
 
@@ -380,6 +389,6 @@ def seed_table_markdown(table: dict) -> str:
                  f"{m['steps_ratio']}x | {m['habit_move']} / {m['goal_directed_move']} | |")
     t = table["targets"]
     lines += ["", "targets: " + "; ".join(
-        f"{k} ({'>=' if k.startswith(('habit', 'goal')) else '<='} {t[k]}): "
+        f"{k} ({'<=' if k in _UPPER_BOUNDS else '>='} {t[k]}): "
         f"{'met' if ok else 'MISSED'}" for k, ok in table["met"].items())]
     return "\n".join(lines)
