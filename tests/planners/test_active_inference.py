@@ -410,6 +410,52 @@ def test_prior_init_starts_that_share_of_candidates_at_the_habitual_plan():
         ActiveInferencePlanner(model, prior_init_fraction=1.5)
 
 
+def test_the_habit_candidate_is_the_habits_plan_with_only_its_goal_timing_optimised():
+    model = _vector_model()
+    planner = ActiveInferencePlanner(model, horizon=3, num_candidates=4, iterations=30,
+                                     lr=0.05, habit_candidate=True, warm_start=True)
+    td = _td(model, batch=(2,))
+    torch.manual_seed(0)
+    plans = planner.candidates(td.clone())
+    assert plans.batch_size == (2, 5)  # the 4 optimised candidates and the habit's
+    with torch.no_grad():  # the prior-mean rollout from h_{t-2}, written out
+        h_t, c_t, expected = td["h"], td["c"], []
+        for _ in range(4):
+            loc, _ = model.prior(h_t)
+            expected.append(loc)
+            h_t, c_t = model.rnn(loc, h_t, c_t)
+    expected = torch.stack(expected, 1)  # [E, N + 1, z]
+    torch.testing.assert_close(plans["z"][:, -1], expected, atol=1e-5, rtol=0)
+    torch.testing.assert_close(plans["kl"][:, -1], torch.zeros(2), atol=1e-4, rtol=0)
+    # the optimised candidates (random starts) are not there (30 iterations pull them only
+    # part of the way towards this untrained model's prior)
+    assert ((plans["z"][:, :-1] - expected.unsqueeze(1)).abs().amax((-2, -1)) > 0.01).all()
+    # its c was optimised away from uniform, towards the step that best explains the goal
+    assert (plans["goal_weights"][:, -1] - 1 / 3).abs().max() > 0.05
+    # warm start carries the optimised candidates only; the habit's is drawn afresh
+    assert planner._previous_plan.shape == (2, 4, planner.plan_size)
+    torch.manual_seed(1)
+    assert planner(td.clone())["z"].shape == (2, 2)
+
+
+def test_the_habit_candidate_is_chosen_where_it_explains_the_goal_best():
+    model = _vector_model()
+    planner = ActiveInferencePlanner(model, horizon=3, num_candidates=4, iterations=1,
+                                     lr=1e-6, habit_candidate=True)
+    td = _td(model)
+    with torch.no_grad():  # the goal: the habit's own predicted observation two steps on
+        h_t, c_t = td["h"], td["c"]
+        for _ in range(3):
+            loc, _ = model.prior(h_t)
+            h_t, c_t = model.rnn(loc, h_t, c_t)
+        td["goal_observation"] = model.decoder.mean(model.decoder(h_t))
+    torch.manual_seed(0)
+    plans = planner.candidates(td.clone())
+    assert plans["chosen"].tolist() == [False] * 4 + [True]
+    with pytest.raises(TypeError, match="habit_candidate"):
+        ActiveInferencePlanner(model, habit_candidate=1)
+
+
 def test_early_stop_ends_when_the_best_free_energy_stalls():
     model = _vector_model()
     # any improvement below 100% of |F| counts as stalled: stop at the second check

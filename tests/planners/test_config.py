@@ -43,3 +43,11 @@ def test_the_habit_starts_are_the_configs_share_of_the_candidates():
     assert planner.num_prior_starts == 8
     planner = make_planner(model, PlannerConfig(num_candidates=16, prior_init_fraction=0.0))
     assert planner.num_prior_starts == 0
+
+
+def test_the_habit_candidate_is_a_gradient_planner_option():
+    model = VariationalRNN.for_vectors(3, z_dim=2, hidden_size=8, embed_size=8)
+    assert make_planner(model, PlannerConfig(habit_candidate=True)).habit_candidate is True
+    assert make_planner(model, PlannerConfig()).habit_candidate is False
+    with pytest.raises(ValueError, match="habit_candidate"):
+        make_planner(model, PlannerConfig(mode="cem", num_elites=2, habit_candidate=True))

@@ -140,6 +140,13 @@ class ActiveInferencePlanner(LatentPlannerBase):
             feeds each prior mean back, plus ``N(0, prior_init_std^2)``); the others stay
             random. 0 is the paper's. Default: 0.0.
         prior_init_std (float, optional): Default: 0.3.
+        habit_candidate (bool, optional): add, every step, one candidate that is the habit's
+            own plan left unoptimised: ``A^mu`` the prior means along the rollout that feeds
+            each mean back (as for ``prior_init_fraction``), ``A^sigma`` the prior's scales
+            there (so its KLs are zero), and only its ``A^c`` optimised. It is ranked and
+            selected with the others (``num_candidates + 1`` in all), so the habit's plan is
+            taken where it already reaches the goal soonest among the plans kept. Not the
+            paper's. Default: ``False``.
         warm_start (bool, optional): start each env's candidates from its previous call's
             plans shifted by one step (the new last step drawn afresh; envs with ``is_init``
             and a changed batch start afresh). Off in the paper. Default: ``False``.
@@ -229,6 +236,7 @@ class ActiveInferencePlanner(LatentPlannerBase):
         init_sigma_std: float = 1.0,
         prior_init_fraction: float = 0.0,
         prior_init_std: float = 0.3,
+        habit_candidate: bool = False,
         warm_start: bool = False,
         early_stop: bool = False,
         early_stop_window: int = 50,
@@ -250,6 +258,10 @@ class ActiveInferencePlanner(LatentPlannerBase):
                              f"{prior_init_fraction}, {prior_init_std}")
         self.prior_init_fraction, self.prior_init_std = (float(prior_init_fraction),
                                                          float(prior_init_std))
+        if not isinstance(habit_candidate, bool):
+            raise TypeError("habit_candidate must be a bool, got "
+                            f"{type(habit_candidate).__name__}")
+        self.habit_candidate = habit_candidate
         self.warm_start, self.early_stop = bool(warm_start), bool(early_stop)
         self.early_stop_window, self.early_stop_rtol = early_stop_window, early_stop_rtol
         # not a registered submodule: the world model's weights appear once in state_dict()
@@ -294,14 +306,28 @@ class ActiveInferencePlanner(LatentPlannerBase):
         return torch.cat([a_mu, a_sigma, a_c], -1)
 
     @torch.no_grad()
-    def _prior_rollout(self, h, c):
+    def _prior_rollout(self, h, c, with_scales: bool = False):
         """``A^mu`` of the habitual plan: ``atanh`` of the prior means along the rollout that
-        feeds each prior mean back into the LSTM, from ``h_{t-2}``; ``[E, (N + 1) * z_dim]``."""
-        h_t, c_t, locs = h, c, []
+        feeds each prior mean back into the LSTM, from ``h_{t-2}``; ``[E, (N + 1) * z_dim]``.
+        With ``with_scales``, also the ``A^sigma`` whose ``softplus`` is the prior's scales
+        along it, of the same shape."""
+        h_t, c_t, locs, scales = h, c, [], []
         for _ in range(self.horizon + 1):
-            h_t, c_t, loc, *_ = self.world_model.prior_step(h_t, c_t, sample=False)
+            h_t, c_t, _, loc, scale = self.world_model.prior_step(h_t, c_t, sample=False)
             locs.append(loc)
-        return torch.atanh(torch.stack(locs, -2).clamp(-0.999, 0.999)).flatten(-2)
+            scales.append(scale)
+        a_mu = torch.atanh(torch.stack(locs, -2).clamp(-0.999, 0.999)).flatten(-2)
+        if not with_scales:
+            return a_mu
+        scale = torch.stack(scales, -2).flatten(-2).clamp_min(1e-6)
+        return a_mu, scale + torch.log(-torch.expm1(-scale))  # softplus^-1, overflow-free
+
+    def _habitual_candidate(self, h, c):
+        """The habit's unoptimised plan as one flat candidate ``[E, 1, plan_size]``
+        (``A^c = 0``: uniform ``c``, the only part the iterations change)."""
+        a_mu, a_sigma = self._prior_rollout(h, c, with_scales=True)
+        a_c = torch.zeros(*a_mu.shape[:-1], self.horizon, device=h.device, dtype=h.dtype)
+        return torch.cat([a_mu, a_sigma, a_c], -1).unsqueeze(1)
 
     def _initial_plan(self, h, c, is_init):
         n_env, device, dtype = h.shape[0], h.device, h.dtype
@@ -312,6 +338,12 @@ class ActiveInferencePlanner(LatentPlannerBase):
             habitual = self._prior_rollout(h, c).unsqueeze(1)
             noise = torch.randn(n_env, n_prior, n, device=device, dtype=dtype)
             theta[:, :n_prior, :n] = habitual + self.prior_init_std * noise
+        theta = self._warm(theta, is_init)
+        if self.habit_candidate:  # drawn afresh every step, never warm-started
+            theta = torch.cat([theta, self._habitual_candidate(h, c)], 1)
+        return theta
+
+    def _warm(self, theta, is_init):
         prev = self._previous_plan
         if not self.warm_start or prev is None or prev.shape != theta.shape:
             return theta
@@ -371,15 +403,21 @@ class ActiveInferencePlanner(LatentPlannerBase):
         step, params = self._step_fn(), self._frozen_params()
         theta = self._initial_plan(h, c, is_init)
         square_avg = torch.zeros_like(theta)
+        # the habit's candidate keeps its A^mu, A^sigma: only its A^c is optimised
+        fixed = theta[:, -1, : self.plan_size - self.horizon].clone() \
+            if self.habit_candidate else None
         best_history = []
         iterations = 0
         for iterations in range(1, self.iterations + 1):  # noqa: B007
             theta, square_avg, free_energy = step(params, theta, square_avg, h, c, targets)
+            if fixed is not None:
+                with torch.no_grad():
+                    theta[:, -1, : fixed.shape[-1]] = fixed
             if self.early_stop and self._converged(free_energy, best_history, iterations):
                 break
         theta = theta.detach()
-        if self.warm_start:
-            self._previous_plan = theta.clone()
+        if self.warm_start:  # the optimised candidates only
+            self._previous_plan = theta[:, : self.num_candidates].clone()
         a_mu, a_sigma, a_c = self.objective.split(theta)
         return torch.tanh(a_mu), F.softplus(a_sigma), a_c, iterations
 

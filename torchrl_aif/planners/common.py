@@ -176,7 +176,8 @@ class LatentPlannerBase(TensorDictModuleBase):
         """Every optimised candidate plan of one planning call, without writing anything.
 
         Reads what :meth:`forward` reads and returns a ``TensorDict`` of batch shape
-        ``[*batch, K]`` (``K`` candidates): ``"z"`` ``[N + 1, z_dim]`` (``z_{t-1} .. z_{t+N-1}``),
+        ``[*batch, K]`` (``K`` candidates; with the gradient planner's ``habit_candidate``, the
+        last is the habit's): ``"z"`` ``[N + 1, z_dim]`` (``z_{t-1} .. z_{t+N-1}``),
         ``"free_energy"``, ``"kl"``, ``"goal_nll"``, ``"expected_steps"``, ``"goal_weights"``
         ``[N]``, ``"belief_h"``/``"belief_c"`` (``h_{t-1}`` of each plan), ``"feature"`` (the
         actor's state ``h_t = LSTM(z_t, h_{t-1})``) and ``"chosen"`` (the plan :meth:`forward`

@@ -33,6 +33,7 @@ class PlannerConfig:
     early_stop_window: int = 50
     early_stop_rtol: float = 1e-3
     prior_init_fraction: float = 0.0  # share of candidates started at the habitual plan
+    habit_candidate: bool = False  # one more candidate: the habit's plan, only its c optimised
     goal_weight: float = 1.0  # beta on the goal term of F; 1 is Eq. (6)
     prior_min_scale: float = 0.0  # floor on the prior's scale in F's KLs; 0 is Eq. (6)
     readback: bool = False  # the actor acts on the posterior's reading of the plan's next frame
@@ -45,6 +46,9 @@ class PlannerConfig:
 def make_planner(world_model, p: PlannerConfig, goal_key="goal_observation"):
     """The gradient (error-regression) planner, or CEM with ``p.mode="cem"``."""
     if p.mode == "cem":
+        if p.habit_candidate:
+            raise ValueError("planner.habit_candidate applies to the gradient planner "
+                             "(planner.mode=gradient), not to CEM")
         return CEMLatentPlanner(world_model, horizon=p.horizon, population=p.num_candidates,
                                 num_elites=p.num_elites, generations=p.iterations,
                                 goal_weight=p.goal_weight, prior_min_scale=p.prior_min_scale,
@@ -56,6 +60,7 @@ def make_planner(world_model, p: PlannerConfig, goal_key="goal_observation"):
                                   early_stop=p.early_stop, early_stop_window=p.early_stop_window,
                                   early_stop_rtol=p.early_stop_rtol,
                                   prior_init_fraction=p.prior_init_fraction,
+                                  habit_candidate=p.habit_candidate,
                                   goal_weight=p.goal_weight, compile=p.compile,
                                   prior_min_scale=p.prior_min_scale,
                                   keep_fraction=p.keep_fraction, rank_by=p.rank_by,
