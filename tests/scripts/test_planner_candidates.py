@@ -56,3 +56,17 @@ def test_the_lowest_free_energy_is_chosen_with_one_plan_kept_and_habit_starts_ar
     assert plans[0].endswith("<- chosen") and not any("chosen" in p for p in plans[1:])
     assert sum("habit start" in p for p in plans) == 8
     assert sum("random start" in p for p in plans) == 8
+
+
+def test_the_habits_own_plan_is_printed_as_a_17th_candidate_with_no_kl(capsys):
+    planner_candidates.main([AGENT, "--goal", "1", "--starts", "1", "--iterations", "10",
+                             "--prior-init-fraction", "0.5", "--habit-candidate"])
+    plans = [line for line in capsys.readouterr().out.splitlines()
+             if line.lstrip().startswith("F ")]
+    assert len(plans) == 17
+    habit = [p for p in plans if "habit's plan" in p]
+    # its KL is the rounding of tanh(atanh(prior mean)) against this agent's sharp prior
+    # (0.1 nats printed; the optimised plans carry thousands, see above)
+    assert len(habit) == 1 and float(re.search(r"KL\s+([\d.]+)", habit[0]).group(1)) < 0.5
+    assert sum("habit start" in p for p in plans) == 8
+    assert sum("random start" in p for p in plans) == 8
