@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 
 __all__ = ["SEED_TARGETS", "aggregate_runs", "find_runs", "load_curve", "load_policy_evaluation",
-           "load_run_row", "mean_sem", "plot_curves_by_group", "seed_table",
+           "load_run_row", "mean_sem", "paired_episodes", "plot_curves_by_group", "seed_table",
            "seed_table_markdown", "write_summary"]
 
 #: Summary fields of ``evaluation.json`` / ``goal_directed.json`` reported per run.
@@ -311,6 +311,69 @@ def load_policy_evaluation(path: str | Path, policy: str) -> dict:
             "training_frames": data.get("training_frames"), "per_goal": per_goal,
             "move_per_step": float(np.concatenate(moves).mean()) if moves else math.nan,
             "path": str(path)}
+
+
+def _episode_records(path: str | Path, policy: str) -> list[dict]:
+    path = Path(path)
+    if path.is_dir():
+        path = path / "goal_directed.json"
+    data = _read_json(path)
+    if data is None:
+        raise FileNotFoundError(f"{path} is missing or not JSON (the output of "
+                                "recipes/maze_goal_directed.py)")
+    records = (data.get("records") or {}).get(policy.replace("_", "-"))
+    if not records:
+        raise ValueError(f"{path} holds no {policy!r} episode records")
+    return records
+
+
+def paired_episodes(base: Sequence[str | Path], variant: Sequence[str | Path],
+                    policy: str = "goal_directed", episodes: int | None = None) -> dict:
+    """Two settings compared episode by episode on the same episodes, one pair of goal-directed
+    recipe ``out_dir`` directories (or ``goal_directed.json`` files) per agent, in the same order.
+
+    For each pair, on its first ``min(len(base), len(variant), episodes)`` episodes (which must
+    have the same effective goals, episode by episode): ``base_steps`` and ``variant_steps``
+    (mean steps per episode; an episode that never reaches the goal counts the steps it ran,
+    the time limit), ``difference`` (variant minus base), ``fewer`` / ``same`` / ``more``
+    (episodes where the variant took fewer, as many, more steps), and each side's ``missed``
+    and ``wrong_goal_first`` counts. Over the pairs: ``difference`` and ``difference_sem``
+    (mean ± s.e.m. of the per-pair differences) and the summed counts.
+
+        >>> paired_episodes([], [])
+        Traceback (most recent call last):
+        ...
+        ValueError: give one or more pairs of evaluations (got 0 base and 0 variant)
+    """
+    if not base or len(base) != len(variant):
+        raise ValueError(f"give one or more pairs of evaluations (got {len(base)} base and "
+                         f"{len(variant)} variant)")
+    rows = []
+    for b_path, v_path in zip(base, variant, strict=True):
+        b, v = _episode_records(b_path, policy), _episode_records(v_path, policy)
+        k = min(len(b), len(v), episodes or len(b))
+        b, v = b[:k], v[:k]
+        for i, (x, y) in enumerate(zip(b, v, strict=True)):
+            if x["goal_index"] != y["goal_index"]:
+                raise ValueError(f"episode {i} of {b_path} and {v_path} has goal "
+                                 f"{x['goal_index']} and {y['goal_index']}: not the same "
+                                 "episodes (the same agent, seed= and episode order needed)")
+        d = np.array([y["steps"] - x["steps"] for x, y in zip(b, v, strict=True)])
+        rows.append({
+            "base": str(b_path), "variant": str(v_path), "episodes": k,
+            "base_steps": float(np.mean([x["steps"] for x in b])),
+            "variant_steps": float(np.mean([y["steps"] for y in v])),
+            "difference": float(d.mean()), "fewer": int((d < 0).sum()),
+            "same": int((d == 0).sum()), "more": int((d > 0).sum()),
+            "base_missed": sum(not x["success"] for x in b),
+            "variant_missed": sum(not y["success"] for y in v),
+            "base_wrong_goal_first": sum(bool(x.get("wrong_goal_first")) for x in b),
+            "variant_wrong_goal_first": sum(bool(y.get("wrong_goal_first")) for y in v)})
+    mean, sem = mean_sem([r["difference"] for r in rows])
+    counts = ("episodes", "fewer", "same", "more", "base_missed", "variant_missed",
+              "base_wrong_goal_first", "variant_wrong_goal_first")
+    return {"rows": rows, "difference": mean, "difference_sem": sem,
+            **{c: sum(r[c] for r in rows) for c in counts}}
 
 
 def seed_table(habitual: Sequence[str | Path], goal_directed: Sequence[str | Path],
