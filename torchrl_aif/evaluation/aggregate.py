@@ -276,6 +276,18 @@ def _within(target: str, value: float, targets: dict) -> bool:
     return bool(value <= bound) if target in _UPPER_BOUNDS else bool(value >= bound)
 
 
+def _read_goal_directed(path: str | Path) -> tuple[Path, dict]:
+    """``goal_directed.json`` (or the directory holding it) and its content."""
+    path = Path(path)
+    if path.is_dir():
+        path = path / "goal_directed.json"
+    data = _read_json(path)
+    if data is None:
+        raise FileNotFoundError(f"{path} is missing or not JSON (the output of "
+                                "recipes/maze_goal_directed.py)")
+    return path, data
+
+
 def load_policy_evaluation(path: str | Path, policy: str) -> dict:
     """One policy's result from the goal-directed recipe's output (``goal_directed.json`` or
     the directory holding it): its summary fields plus ``agent``, ``seed`` (of the test
@@ -284,13 +296,7 @@ def load_policy_evaluation(path: str | Path, policy: str) -> dict:
     over every episode, from the recorded positions: how fast it moves, whatever the route).
 
     ``policy``: ``"habitual"`` or ``"goal_directed"``."""
-    path = Path(path)
-    if path.is_dir():
-        path = path / "goal_directed.json"
-    data = _read_json(path)
-    if data is None:
-        raise FileNotFoundError(f"{path} is missing or not JSON (the output of "
-                                "recipes/maze_goal_directed.py)")
+    path, data = _read_goal_directed(path)
     if policy not in data:
         raise ValueError(f"{path} holds no {policy!r} result (it has "
                          f"{sorted(k for k in ('habitual', 'goal_directed') if k in data)}; "
@@ -314,13 +320,7 @@ def load_policy_evaluation(path: str | Path, policy: str) -> dict:
 
 
 def _episode_records(path: str | Path, policy: str) -> list[dict]:
-    path = Path(path)
-    if path.is_dir():
-        path = path / "goal_directed.json"
-    data = _read_json(path)
-    if data is None:
-        raise FileNotFoundError(f"{path} is missing or not JSON (the output of "
-                                "recipes/maze_goal_directed.py)")
+    path, data = _read_goal_directed(path)
     records = (data.get("records") or {}).get(policy.replace("_", "-"))
     if not records:
         raise ValueError(f"{path} holds no {policy!r} episode records")
