@@ -9,7 +9,7 @@ from pathlib import Path
 
 import pytest
 
-from torchrl_aif.evaluation.aggregate import aggregate_runs
+from torchrl_aif.evaluation.aggregate import aggregate_runs, paired_episodes
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -157,3 +157,31 @@ def test_seed_table_script_prints_the_table_and_writes_json(tmp_path):
                           str(gd), "--goal-directed", str(gd)], capture_output=True, text=True,
                          timeout=120, cwd=ROOT, env={**os.environ, "PYTHONPATH": str(ROOT)})
     assert bad.returncode == 2 and "holds no 'habitual' result" in bad.stderr
+
+
+def test_paired_episodes_reads_the_policy_asked_for_and_refuses_other_episodes(tmp_path):
+    def evaluation(name, habitual, planned):  # episodes as (goal, steps, success)
+        def records(episodes):
+            return [{"goal_index": g, "steps": n, "success": ok, "wrong_goal_first": False}
+                    for g, n, ok in episodes]
+        path = tmp_path / name / "goal_directed.json"
+        path.parent.mkdir()
+        path.write_text(json.dumps({"records": {"habitual": records(habitual),
+                                                "goal-directed": records(planned)}}))
+        return path.parent
+
+    a = evaluation("a", [(0, 9, True), (1, 13, True)], [(0, 5, True), (1, 7, True)])
+    b = evaluation("b", [(0, 9, True), (1, 40, False)], [(0, 6, True), (1, 6, True)])
+    habit = paired_episodes([a], [b], policy="habitual")
+    assert (habit["difference"], habit["same"], habit["more"]) == (13.5, 1, 1)
+    assert (habit["base_missed"], habit["variant_missed"]) == (0, 1)
+    plans = paired_episodes([a], [b])  # goal-directed by default
+    assert (plans["difference"], plans["fewer"], plans["more"]) == (0.0, 1, 1)
+    other = evaluation("c", [(1, 9, True)], [(1, 5, True)])
+    with pytest.raises(ValueError, match="not the same episodes"):
+        paired_episodes([a], [other])
+    with pytest.raises(ValueError, match="no 'habitual' episode records"):
+        empty = tmp_path / "d"
+        empty.mkdir()
+        (empty / "goal_directed.json").write_text(json.dumps({"records": {}}))
+        paired_episodes([empty], [a], policy="habitual")
