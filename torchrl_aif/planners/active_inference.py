@@ -306,41 +306,33 @@ class ActiveInferencePlanner(LatentPlannerBase):
         return torch.cat([a_mu, a_sigma, a_c], -1)
 
     @torch.no_grad()
-    def _prior_rollout(self, h, c, with_scales: bool = False):
-        """``A^mu`` of the habitual plan: ``atanh`` of the prior means along the rollout that
-        feeds each prior mean back into the LSTM, from ``h_{t-2}``; ``[E, (N + 1) * z_dim]``.
-        With ``with_scales``, also the ``A^sigma`` whose ``softplus`` is the prior's scales
-        along it, of the same shape."""
+    def _prior_rollout(self, h, c):
+        """The habit's plan: ``A^mu``, ``atanh`` of the prior means along the rollout that
+        feeds each prior mean back into the LSTM, from ``h_{t-2}``, and the ``A^sigma`` whose
+        ``softplus`` is the prior's scales there; each ``[E, (N + 1) * z_dim]``."""
         h_t, c_t, locs, scales = h, c, [], []
         for _ in range(self.horizon + 1):
             h_t, c_t, _, loc, scale = self.world_model.prior_step(h_t, c_t, sample=False)
             locs.append(loc)
             scales.append(scale)
         a_mu = torch.atanh(torch.stack(locs, -2).clamp(-0.999, 0.999)).flatten(-2)
-        if not with_scales:
-            return a_mu
         scale = torch.stack(scales, -2).flatten(-2).clamp_min(1e-6)
         return a_mu, scale + torch.log(-torch.expm1(-scale))  # softplus^-1, overflow-free
-
-    def _habitual_candidate(self, h, c):
-        """The habit's unoptimised plan as one flat candidate ``[E, 1, plan_size]``
-        (``A^c = 0``: uniform ``c``, the only part the iterations change)."""
-        a_mu, a_sigma = self._prior_rollout(h, c, with_scales=True)
-        a_c = torch.zeros(*a_mu.shape[:-1], self.horizon, device=h.device, dtype=h.dtype)
-        return torch.cat([a_mu, a_sigma, a_c], -1).unsqueeze(1)
 
     def _initial_plan(self, h, c, is_init):
         n_env, device, dtype = h.shape[0], h.device, h.dtype
         theta = self._random_plan((n_env, self.num_candidates), device, dtype)
         n_prior = self.num_prior_starts
+        # one rollout of the habit's plan serves the prior starts and the habit's candidate
+        habitual = self._prior_rollout(h, c) if n_prior or self.habit_candidate else None
         if n_prior:
             n = (self.horizon + 1) * self.world_model.z_dim
-            habitual = self._prior_rollout(h, c).unsqueeze(1)
             noise = torch.randn(n_env, n_prior, n, device=device, dtype=dtype)
-            theta[:, :n_prior, :n] = habitual + self.prior_init_std * noise
+            theta[:, :n_prior, :n] = habitual[0].unsqueeze(1) + self.prior_init_std * noise
         theta = self._warm(theta, is_init)
-        if self.habit_candidate:  # drawn afresh every step, never warm-started
-            theta = torch.cat([theta, self._habitual_candidate(h, c)], 1)
+        if self.habit_candidate:  # made afresh every step, never warm-started; A^c = 0
+            a_c = torch.zeros(n_env, self.horizon, device=device, dtype=dtype)
+            theta = torch.cat([theta, torch.cat([*habitual, a_c], -1).unsqueeze(1)], 1)
         return theta
 
     def _warm(self, theta, is_init):
