@@ -73,6 +73,7 @@ def test_an_actor_going_against_the_prediction_disagrees_and_pays_the_likelihood
     ({"actions": torch.zeros(9, 3)}, "actions"),
     ({"directions": torch.zeros(2, 2, 2)}, "directions"),
     ({"cos_threshold": 1.5}, "cos_threshold"),
+    ({"actor_features": torch.zeros(1, 4, 16)}, "actor_features"),
 ])
 def test_mis_shaped_inputs_are_errors_naming_them(kwargs, message):
     wm, actor = _parts((0.0, 0.0))
@@ -80,6 +81,35 @@ def test_mis_shaped_inputs_are_errors_naming_them(kwargs, message):
             "actions": GRID, "directions": EAST_WEST, "cos_threshold": 0.7, **kwargs}
     with pytest.raises(ValueError, match=message):
         latent_action_agreement(wm, actor, **args)
+
+
+def test_the_actor_acts_from_actor_features_and_the_prediction_comes_from_features():
+    torch.manual_seed(1)
+    wm = VariationalRNN.for_vectors(2, z_dim=4, hidden_size=16)
+    actor = TanhGaussianActorHead(16, 2, action_high=1.0, hidden=(16,))
+    with torch.no_grad():  # its output layer starts at zero: make the action depend on h
+        actor.net[-1].weight.normal_()
+    predicted_from, acted_from = torch.randn(1, 5, 16), torch.randn(1, 5, 16)
+    frames = torch.randn(1, 9, 2)
+    both = latent_action_agreement(wm, actor, predicted_from, frames, GRID, details=True,
+                                   actor_features=acted_from)
+    alone = latent_action_agreement(wm, actor, predicted_from, frames, GRID, details=True)
+    torch.testing.assert_close(both["implied"], alone["implied"])  # the model's prediction
+    torch.testing.assert_close(both["actions"], actor.sample(acted_from, deterministic=True)[0])
+    assert not torch.allclose(both["actions"], alone["actions"])
+
+
+def test_the_readback_probe_changes_only_the_states_the_actor_acts_from(north_west_maze_agent):
+    env, wm, actor = north_west_maze_agent  # this actor goes north-west from any state
+    out = maze_latent_agreement(wm, actor, env, starts=[(0.0, 0.0), (2.0, -1.0)],
+                                num_samples=8, grid=3, readback=True)
+    assert {k for k in out if k.startswith("readback_")} == {
+        "readback_" + k for k in out if not k.startswith(("prior_", "readback_"))}
+    for key in ("agree", "cos", "regret", "implied_toward_south_east",
+                "implied_toward_north_west"):  # same predictions, same (constant) actions
+        assert out["readback_" + key] == pytest.approx(out[key])
+    assert "readback_agree" not in maze_latent_agreement(wm, actor, env, starts=[(0.0, 0.0)],
+                                                         num_samples=2, grid=3)
 
 
 def test_the_action_grid_spans_the_box_with_zero_and_corners():

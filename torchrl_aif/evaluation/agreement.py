@@ -39,7 +39,8 @@ def latent_action_agreement(world_model, actor, features: torch.Tensor,
                             next_observations: torch.Tensor, actions: torch.Tensor,
                             directions: torch.Tensor | None = None,
                             goal_names: Sequence[str] | None = None,
-                            cos_threshold: float = 0.7, details: bool = False) -> dict:
+                            cos_threshold: float = 0.7, details: bool = False,
+                            actor_features: torch.Tensor | None = None) -> dict:
     """Compare the actor's deterministic action with the world model's implied action.
 
     Args:
@@ -56,6 +57,10 @@ def latent_action_agreement(world_model, actor, features: torch.Tensor,
             exceeds this (0.7: within about 45 degrees). A zero move agrees with nothing.
         details (bool): also return the per-state tensors ``actions`` (the actor's) and
             ``implied`` (``[N, S, action_dim]``), ``cosines`` and ``regrets`` (``[N, S]``).
+        actor_features (Tensor, optional): ``[N, S, H]``, the states the actor acts from,
+            where they are not the states the prediction comes from (the planner's
+            ``readback``: the actor acts from the posterior's reading of the predicted frame).
+            Default: ``features``.
 
     Returns a dict: ``agree`` (share of states whose actor action agrees with the implied
     action), ``cos`` (their mean cosine), ``regret`` (median over states, in nats, of how much
@@ -92,8 +97,13 @@ def latent_action_agreement(world_model, actor, features: torch.Tensor,
                          f"{tuple(directions.shape)}")
     if not 0 < cos_threshold < 1:
         raise ValueError(f"cos_threshold must be in (0, 1), got {cos_threshold}")
+    if actor_features is not None and actor_features.shape != features.shape:
+        raise ValueError(f"actor_features must have the shape of features {tuple(features.shape)}"
+                         f", got {tuple(actor_features.shape)}")
     param = next(world_model.parameters())
     features = features.to(param.device, param.dtype)
+    actor_features = (features if actor_features is None
+                      else actor_features.to(param.device, param.dtype))
     actions = actions.to(param.device, param.dtype)
     params = world_model.decoder(features)  # [N, S, *params]
     log_lik = torch.stack([  # [N, S, A]: the prediction from h_t scored on each real frame
@@ -101,7 +111,7 @@ def latent_action_agreement(world_model, actor, features: torch.Tensor,
         for a in range(n_act)], -1)
     best = log_lik.argmax(-1)
     implied = actions[best]  # [N, S, A_dim]
-    action, _ = actor.sample(features, deterministic=True)
+    action, _ = actor.sample(actor_features, deterministic=True)
     nearest = torch.cdist(action.reshape(-1, actions.shape[-1]), actions).argmin(-1)
     own = log_lik.reshape(n * s, n_act).gather(-1, nearest[:, None]).reshape(n, s)
     regret = log_lik.amax(-1) - own
@@ -145,11 +155,16 @@ def maze_candidate_frames(env, position, actions: torch.Tensor) -> torch.Tensor:
 @torch.no_grad()
 def maze_latent_agreement(world_model, actor, env, starts: Sequence[tuple[float, float]] |
                           None = None, num_samples: int = 256, grid: int = 9, seed: int = 0,
-                          cos_threshold: float = 0.7) -> dict:
+                          cos_threshold: float = 0.7, readback: bool = False) -> dict:
     """:func:`latent_action_agreement` at start positions of a maze env, over latents ``z_t``
     drawn uniformly from the planner's box ``[-1, 1]^z`` (keys as there) and from the prior
     ``p(z | h_{-1})`` (the same keys prefixed ``prior_``: the habit's own latents), with the
     candidate actions :func:`action_grid` (``grid x grid``) and their real next frames.
+
+    With ``readback``, also the box latents as the planner's ``readback`` hands them to the
+    actor (keys prefixed ``readback_``): the move implied by the frame predicted from ``z_t``
+    against the actor's action for ``loc q(. | h_{-1}, enc(dec(LSTM(z_t, h_{-1}))))``, the
+    posterior's reading of that frame.
 
     ``starts`` default: those of :func:`~torchrl_aif.evaluation.maze_steerability`. The belief
     ``h_{-1}`` at each start is the posterior filter's deterministic step from the zero state,
@@ -166,6 +181,7 @@ def maze_latent_agreement(world_model, actor, env, starts: Sequence[tuple[float,
     param = next(world_model.parameters())
     gen = torch.Generator(device=param.device).manual_seed(seed)
     feats = {"": [], "prior_": []}
+    readback_feats = []
     frames, dirs = [], []
     for xy in starts:
         obs = env.reset(options={"position": tuple(map(float, xy))})["observation"]
@@ -176,9 +192,13 @@ def maze_latent_agreement(world_model, actor, env, starts: Sequence[tuple[float,
         box = torch.rand(num_samples, world_model.z_dim, generator=gen, device=param.device)
         prior = loc + scale * torch.randn(num_samples, world_model.z_dim, generator=gen,
                                           device=param.device)
+        h_prev, c_prev = belief.h.expand(num_samples, -1), belief.c.expand(num_samples, -1)
         for name, z in (("", box * 2 - 1), ("prior_", prior)):
-            feats[name].append(world_model.rnn(z, belief.h.expand(num_samples, -1),
-                                               belief.c.expand(num_samples, -1))[0])
+            feats[name].append(world_model.rnn(z, h_prev, c_prev)[0])
+        if readback:  # the planner's read_back of the box latents' predicted frames
+            predicted = world_model.decoder.mean(world_model.decoder(feats[""][-1]))
+            z_read = world_model.posterior(h_prev, world_model.encoder(predicted))[0]
+            readback_feats.append(world_model.rnn(z_read, h_prev, c_prev)[0])
         frames.append(maze_candidate_frames(env, xy, actions))
         dirs.append(torch.tensor([[g.center[0] - xy[0], g.center[1] - xy[1]]
                                   for g in layout.goals], dtype=torch.float32))
@@ -188,4 +208,10 @@ def maze_latent_agreement(world_model, actor, env, starts: Sequence[tuple[float,
                                        actions, torch.stack(dirs), layout.goal_names,
                                        cos_threshold=cos_threshold)
         out.update({name + k: v for k, v in part.items()})
+    if readback:
+        part = latent_action_agreement(world_model, actor, torch.stack(feats[""]),
+                                       torch.stack(frames), actions, torch.stack(dirs),
+                                       layout.goal_names, cos_threshold=cos_threshold,
+                                       actor_features=torch.stack(readback_feats))
+        out.update({"readback_" + k: v for k, v in part.items()})
     return out
