@@ -197,7 +197,7 @@ def maze_latent_agreement(world_model, actor, env, starts: Sequence[tuple[float,
             feats[name].append(world_model.rnn(z, h_prev, c_prev)[0])
         if readback:  # the planner's read_back of the box latents' predicted frames
             predicted = world_model.decoder.mean(world_model.decoder(feats[""][-1]))
-            z_read = world_model.posterior(h_prev, world_model.encoder(predicted))[0]
+            z_read = world_model.read_back(h_prev, predicted)
             readback_feats.append(world_model.rnn(z_read, h_prev, c_prev)[0])
         frames.append(maze_candidate_frames(env, xy, actions))
         dirs.append(torch.tensor([[g.center[0] - xy[0], g.center[1] - xy[1]]

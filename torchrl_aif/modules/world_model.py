@@ -408,6 +408,13 @@ class VariationalRNN(nn.Module):
         shape = (*batch_shape, self.hidden_size)
         return torch.zeros(shape, device=device), torch.zeros(shape, device=device)
 
+    def read_back(self, h: torch.Tensor, frame: torch.Tensor) -> torch.Tensor:
+        """``loc q(. | h, enc(frame))``: the latent the posterior infers for ``frame``
+        ``[*, *obs]`` (observed or predicted, e.g. the decoder's mean) from the belief
+        ``h [*, H]``. The planner's ``readback`` and the latent-agreement term read the model's
+        own predicted frames back through it."""
+        return self.posterior(h, self.encoder(frame))[0]
+
     # --- one step -------------------------------------------------------------------------
     def filter_step(self, h, c, embedding, sample: bool = True) -> FilterOutput:
         """Absorb one embedded observation: ``z ~ q(. | h, e)``, ``h' = LSTM(z, h)``."""

@@ -519,7 +519,7 @@ class JointWorldModelSACLoss(LossModule):
         with torch.no_grad():
             feature = steps.rnn(z)[0]
             predicted = wm.decoder.mean(wm.decoder(feature))  # x̂_{t+1} for each latent
-            loc, _ = wm.posterior(h.expand(k, *h.shape), wm.encoder(predicted))
+            loc = wm.read_back(h.expand(k, *h.shape), predicted)
             target = torch.tanh(actor(steps.rnn(loc)[0])[0])
         mu, _ = actor(feature)
         err = (torch.tanh(mu) - target).pow(2).sum(-1).mean(0)

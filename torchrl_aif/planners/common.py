@@ -232,9 +232,8 @@ class LatentPlannerBase(TensorDictModuleBase):
         for ``x_hat = predicted [*, *obs]`` (the decoder's mean from ``LSTM(z_t, h)``) and the
         belief ``h [*, H]`` -- the latent the model would infer had it seen the plan's next
         frame. No gradients."""
-        wm = self.world_model
         with torch.no_grad():
-            return wm.posterior(h, wm.encoder(predicted))[0]
+            return self.world_model.read_back(h, predicted)
 
     def _write(self, tensordict, batch_shape, z, fe: PlanFreeEnergy, index, iterations):
         def chosen(x):  # the chosen candidate of each env, [E, *x.shape[2:]]
