@@ -69,9 +69,15 @@ class Config:
     planner: PlannerConfig = field(default_factory=PlannerConfig)
 
 
-def resume_progress(path: Path, settings: dict, overwrite: bool):
+def resume_progress(path: Path, settings: dict, overwrite: bool, about: dict | None = None):
     """Episodes already played by an interrupted evaluation with the same settings, and a
-    writer that appends each new episode to ``progress.jsonl`` as it finishes."""
+    writer that appends each new episode to ``progress.jsonl`` as it finishes.
+
+    The first line holds ``settings`` (what a resumed evaluation must match) and ``about``
+    (what describes it without deciding whether it resumes: the layout's goal names, the
+    agent's training frames), so an unfinished evaluation can be read on its own
+    (``torchrl_aif.evaluation.aggregate.seed_table``)."""
+    about = json.loads(json.dumps(about or {}))
     done = {"habitual": [], "goal_directed": []}
     settings = json.loads(json.dumps(settings))
     if path.exists():
@@ -96,7 +102,7 @@ def resume_progress(path: Path, settings: dict, overwrite: bool):
         if extends:
             print(f"extending the evaluation in {path} from {stored['episodes']} to "
                   f"{settings['episodes']} episodes")
-            lines[0] = {"settings": settings}
+            lines[0] = {**lines[0], **about, "settings": settings}
             path.write_text("".join(json.dumps(x) + "\n" for x in lines))
         for line in lines[1:]:
             done[line["policy"]].append(line["record"])
@@ -107,7 +113,7 @@ def resume_progress(path: Path, settings: dict, overwrite: bool):
         if not lines:
             path.unlink()
     if not path.exists():
-        path.write_text(json.dumps({"settings": settings}) + "\n")
+        path.write_text(json.dumps({"settings": settings, **about}) + "\n")
 
     def save(policy: str):
         def on_episode(index, record):
@@ -200,7 +206,9 @@ def main(argv):
     print(f"loaded {run_dir} ({frames} training frames); planner {cfg.planner}")
     settings = {"run": str(run_dir), "planner": dataclasses.asdict(cfg.planner),
                 "episodes": cfg.episodes, "seed": cfg.seed}
-    done, save = resume_progress(out_dir / "progress.jsonl", settings, cfg.overwrite)
+    done, save = resume_progress(out_dir / "progress.jsonl", settings, cfg.overwrite,
+                                 about={"goals": list(layout.goal_names),
+                                        "training_frames": frames})
     rows, results = {}, {"run": str(run_dir), "training_frames": frames,
                          "planner": dataclasses.asdict(cfg.planner), "episodes": cfg.episodes,
                          "seed": cfg.seed, "goals": list(layout.goal_names),

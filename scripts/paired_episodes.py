@@ -3,7 +3,9 @@ of ``recipes/maze_goal_directed.py`` ``out_dir`` directories per agent, in the s
 agent's mean steps per episode under both settings (an episode that never reaches the goal
 counts the time limit), the difference, the episodes with fewer / the same / more steps, and the
 misses and wrong-goal-first episodes of each; then the mean ± s.e.m. of the per-agent
-differences. This is how the README's validation comparisons of planner settings are made:
+differences. An evaluation still running or interrupted is read from its ``progress.jsonl``
+(the episodes it has finished), so pairs with it compare the first episodes both have played.
+This is how the README's validation comparisons of planner settings are made:
 
     python recipes/maze_goal_directed.py agent=agents/apwcov-seed0-100k.pt episodes=16 \\
         seed=10000 skip_habitual=true planner.iterations=100 planner.lr=0.05 \\

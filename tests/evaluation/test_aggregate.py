@@ -185,3 +185,74 @@ def test_paired_episodes_reads_the_policy_asked_for_and_refuses_other_episodes(t
         empty.mkdir()
         (empty / "goal_directed.json").write_text(json.dumps({"records": {}}))
         paired_episodes([empty], [a], policy="habitual")
+
+
+def _progress(out: Path, agent: str, asked: int, played: dict[str, list[tuple[int, bool, int]]],
+              head: dict | None = None) -> Path:
+    """An ``out_dir`` of an evaluation still running or interrupted, as the goal-directed
+    recipe leaves it: ``progress.jsonl`` only. ``played`` maps a policy to its finished
+    episodes, ``(goal_index, success, steps)``; the ones failed entered the other goal first."""
+    from torchrl_aif.evaluation.metrics import EpisodeRecord, records_to_json
+
+    out.mkdir(parents=True, exist_ok=True)
+    lines = [{"settings": {"run": agent, "episodes": asked, "seed": 30000, "planner": {}},
+              **({"goals": ["south_east", "north_west"], "training_frames": 100}
+                 if head is None else head)}]
+    for policy, episodes in played.items():
+        for i, (g, ok, n) in enumerate(episodes):
+            record = EpisodeRecord(goal_index=g, success=ok, steps=n, collisions=1,
+                                   episode_return=0.0, first_goal=g if ok else 1 - g,
+                                   positions=[[0.0, 0.0], [0.0, 2.0]], planning_seconds=3.0)
+            lines.append({"policy": policy, "index": i, "record": records_to_json([record])[0]})
+    (out / "progress.jsonl").write_text("".join(json.dumps(x) + "\n" for x in lines))
+    return out
+
+
+def test_seed_table_and_pairs_read_an_evaluation_interrupted_before_its_end(tmp_path):
+    from torchrl_aif.evaluation.aggregate import (
+        load_policy_evaluation,
+        seed_table,
+        seed_table_markdown,
+    )
+
+    hab = _evaluation(tmp_path, "h", "habitual", "a.pt", [(0, True, 10, False)] * 4)
+    # 3 of 100 planned episodes finished: 2 reached in 6 and 8 steps, 1 missed
+    gd = _progress(tmp_path / "g", "a.pt", 100,
+                   {"goal_directed": [(0, True, 6), (1, True, 8), (1, False, 40)]})
+    row, = seed_table([hab], [gd])["rows"]
+    g = row["goal_directed"]
+    assert (g["episodes"], g["episodes_asked"]) == (3, 100)
+    assert g["success_rate"] == pytest.approx(2 / 3) and g["steps_to_success"] == 7.0
+    assert g["wrong_goal_first_rate"] == pytest.approx(1 / 3)
+    assert g["per_goal"] == {"south_east": [1, 1], "north_west": [1, 2]}
+    assert g["seconds_per_step"] == pytest.approx(9.0 / 54) and g["training_frames"] == 100
+    assert row["steps_ratio"] == pytest.approx(0.7)
+    text = seed_table_markdown(seed_table([hab], [gd]))
+    assert "0.67 / 7.00 / 0.33 (3 of 100; south_east 1 of 1, north_west 1 of 2)" in text
+    assert "(4; south_east 4 of 4)" in text  # the habit's finished evaluation: no "of"
+    assert paired_episodes([gd], [gd])["episodes"] == 3
+
+    # the final file and the progress beside it: the one with more episodes is read
+    done = _evaluation(tmp_path, "both", "goal_directed", "a.pt", [(0, True, 5, False)] * 2)
+    _progress(done, "a.pt", 2, {"goal_directed": [(0, True, 5)] * 2})
+    assert load_policy_evaluation(done, "goal_directed")["path"].endswith("goal_directed.json")
+    _progress(done, "a.pt", 3, {"goal_directed": [(0, True, 5)] * 2 + [(1, True, 9)]})
+    extended = load_policy_evaluation(done, "goal_directed")
+    assert extended["path"].endswith("progress.jsonl") and extended["episodes"] == 3
+    # a progress line written before it held the goal names takes them from the final file
+    _progress(done, "a.pt", 3, {"goal_directed": [(0, True, 5)] * 3}, head={})
+    assert load_policy_evaluation(done, "goal_directed")["per_goal"] == {"south_east": [3, 3]}
+    assert load_policy_evaluation(done / "progress.jsonl", "goal_directed")["episodes"] == 3
+
+    # not yet one planned episode, or not a progress file: errors that say so
+    early = _progress(tmp_path / "early", "a.pt", 100, {"habitual": [(0, True, 9)]})
+    with pytest.raises(ValueError, match="no goal_directed episode has finished yet"):
+        seed_table([hab], [early])
+    bad = tmp_path / "bad"
+    bad.mkdir()
+    (bad / "progress.jsonl").write_text(json.dumps({"policy": "habitual"}) + "\n")
+    with pytest.raises(ValueError, match="no settings line"):
+        load_policy_evaluation(bad, "habitual")
+    (bad / "progress.jsonl").write_text("{not json\n")
+    with pytest.raises(ValueError, match="not the progress of"):
+        load_policy_evaluation(bad, "habitual")

@@ -285,8 +285,10 @@ def test_smoke_preset_runs_end_to_end_and_writes_its_outputs(tmp_path):
     longer = json.loads((out_dir / "goal_directed.json").read_text())
     assert longer["habitual"]["episodes"] == 3 and longer["goal_directed"]["episodes"] == 3
     assert {k: v[:2] for k, v in untimed(longer["records"]).items()} == untimed(result["records"])
-    assert json.loads((out_dir / "progress.jsonl").read_text().splitlines()[0])[
-        "settings"]["episodes"] == 3
+    head = json.loads((out_dir / "progress.jsonl").read_text().splitlines()[0])
+    assert head["settings"]["episodes"] == 3
+    # what an unfinished evaluation is read with, kept when it is extended
+    assert head["goals"] == result["goals"] and head["training_frames"] == 360
     # other settings into the same out_dir, or a run that does not exist: exit 2
     out = subprocess.run(gd[:-1] + [f"out_dir={out_dir}", "episodes=3", "seed=5"],
                          capture_output=True, text=True, timeout=300, env=ENV, cwd=ROOT)

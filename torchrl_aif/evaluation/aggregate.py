@@ -276,27 +276,82 @@ def _within(target: str, value: float, targets: dict) -> bool:
     return bool(value <= bound) if target in _UPPER_BOUNDS else bool(value >= bound)
 
 
+def _read_progress(path: Path) -> dict | None:
+    """An evaluation's ``progress.jsonl`` (its settings line, then one line per finished
+    episode) in the form of ``goal_directed.json``: each policy's summary from the episodes
+    played so far (:func:`~torchrl_aif.evaluation.metrics.summarize`, as the recipe computes
+    it at the end), ``episodes`` the number asked for. ``None`` if there is no such file."""
+    try:
+        lines = [json.loads(x) for x in path.read_text().splitlines() if x.strip()]
+    except OSError:
+        return None
+    except json.JSONDecodeError as e:
+        raise ValueError(f"{path} is not the progress of recipes/maze_goal_directed.py "
+                         f"({e})") from None
+    if not lines or "settings" not in lines[0]:
+        raise ValueError(f"{path} has no settings line: not the progress of "
+                         "recipes/maze_goal_directed.py")
+    from torchrl_aif.evaluation.metrics import records_from_json, summarize
+
+    head, settings = lines[0], lines[0]["settings"]
+    records: dict[str, list[dict]] = {}
+    for line in lines[1:]:
+        records.setdefault(line["policy"], []).append(line["record"])
+    data = {"run": settings.get("run"), "seed": settings.get("seed"),
+            "episodes": settings.get("episodes"), "planner": settings.get("planner"),
+            "goals": head.get("goals"), "training_frames": head.get("training_frames"),
+            "records": {k.replace("_", "-"): v for k, v in records.items()}}
+    for policy, rows in records.items():
+        data[policy] = summarize(records_from_json(rows))
+    return data
+
+
+def _played(data: dict) -> int:
+    return max((len(v) for v in (data.get("records") or {}).values()), default=0)
+
+
 def _read_goal_directed(path: str | Path) -> tuple[Path, dict]:
-    """``goal_directed.json`` (or the directory holding it) and its content."""
+    """The goal-directed recipe's output and its content: ``goal_directed.json``, written when
+    the evaluation ends, or ``progress.jsonl``, appended to as each episode ends. Given their
+    directory, the one holding more episodes (an interrupted evaluation, or one extended to
+    more episodes and interrupted again, has only its progress), ``goal_directed.json`` where
+    they hold as many."""
     path = Path(path)
     if path.is_dir():
-        path = path / "goal_directed.json"
-    data = _read_json(path)
+        final, progress = path / "goal_directed.json", path / "progress.jsonl"
+    elif path.name == "progress.jsonl":
+        final, progress = None, path
+    else:
+        final, progress = path, None
+    data = _read_json(final) if final is not None else None
+    partial = _read_progress(progress) if progress is not None else None
+    if partial is not None and (data is None or _played(partial) > _played(data)):
+        # the layout's goal names and the training frames are in goal_directed.json only for
+        # evaluations begun before the progress line held them
+        for key in ("goals", "training_frames"):
+            if partial.get(key) is None and data is not None:
+                partial[key] = data.get(key)
+        return progress, partial
     if data is None:
-        raise FileNotFoundError(f"{path} is missing or not JSON (the output of "
+        raise FileNotFoundError(f"{final or progress} is missing or not JSON (the output of "
                                 "recipes/maze_goal_directed.py)")
-    return path, data
+    return final, data
 
 
 def load_policy_evaluation(path: str | Path, policy: str) -> dict:
-    """One policy's result from the goal-directed recipe's output (``goal_directed.json`` or
-    the directory holding it): its summary fields plus ``agent``, ``seed`` (of the test
-    episodes), ``training_frames``, ``per_goal`` (``{goal name: [reached, episodes]}``, from
+    """One policy's result from the goal-directed recipe's output (``goal_directed.json``,
+    ``progress.jsonl`` or the directory holding them, see :func:`_read_goal_directed`): its
+    summary fields plus ``agent``, ``seed`` (of the test episodes), ``episodes_asked`` (the
+    evaluation's ``episodes=``; more than ``episodes`` for one interrupted before its end),
+    ``training_frames``, ``per_goal`` (``{goal name: [reached, episodes]}``, from
     the episode records) and ``move_per_step`` (the robot's mean displacement per env step
     over every episode, from the recorded positions: how fast it moves, whatever the route).
 
     ``policy``: ``"habitual"`` or ``"goal_directed"``."""
     path, data = _read_goal_directed(path)
+    if policy not in data and path.name == "progress.jsonl":
+        raise ValueError(f"{path} holds no {policy!r} result: no {policy} episode has "
+                         "finished yet")
     if policy not in data:
         raise ValueError(f"{path} holds no {policy!r} result (it has "
                          f"{sorted(k for k in ('habitual', 'goal_directed') if k in data)}; "
@@ -314,6 +369,7 @@ def load_policy_evaluation(path: str | Path, policy: str) -> dict:
     # the recipe writes NaN (steps to success with no success) as null
     summary = {k: math.nan if v is None else v for k, v in data[policy].items()}
     return {**summary, "agent": data.get("run"), "seed": data.get("seed"),
+            "episodes_asked": data.get("episodes", summary.get("episodes")),
             "training_frames": data.get("training_frames"), "per_goal": per_goal,
             "move_per_step": float(np.concatenate(moves).mean()) if moves else math.nan,
             "path": str(path)}
@@ -330,7 +386,8 @@ def _episode_records(path: str | Path, policy: str) -> list[dict]:
 def paired_episodes(base: Sequence[str | Path], variant: Sequence[str | Path],
                     policy: str = "goal_directed", episodes: int | None = None) -> dict:
     """Two settings compared episode by episode on the same episodes, one pair of goal-directed
-    recipe ``out_dir`` directories (or ``goal_directed.json`` files) per agent, in the same order.
+    recipe ``out_dir`` directories (or ``goal_directed.json`` / ``progress.jsonl`` files, see
+    :func:`_read_goal_directed`) per agent, in the same order.
 
     For each pair, on its first ``min(len(base), len(variant), episodes)`` episodes (which must
     have the same effective goals, episode by episode): ``base_steps`` and ``variant_steps``
@@ -383,10 +440,13 @@ def seed_table(habitual: Sequence[str | Path], goal_directed: Sequence[str | Pat
 
     ``habitual[i]`` and ``goal_directed[i]`` are the outputs of the goal-directed recipe for
     the same agent on the same test episodes (``seed=``), the first with the habit's result,
-    the second with the plans'. Returns ``{"rows": [...], "mean": {...}, "targets": {...},
-    "met": {target: bool}}``; each row has ``habit`` and ``goal_directed`` (see
-    :func:`load_policy_evaluation`), ``steps_ratio`` (goal-directed over habit steps to
-    success), ``checks`` (each per-seed target: met or not) and ``meets`` (all of them met)."""
+    the second with the plans'. An evaluation still running or interrupted counts the episodes
+    it has finished (its ``progress.jsonl``); its rows say how many of how many.
+
+    Returns ``{"rows": [...], "mean": {...}, "targets": {...}, "met": {target: bool}}``;
+    each row has ``habit`` and ``goal_directed`` (see :func:`load_policy_evaluation`),
+    ``steps_ratio`` (goal-directed over habit steps to success), ``checks`` (each per-seed
+    target: met or not) and ``meets`` (all of them met)."""
     targets = {**SEED_TARGETS, **(targets or {})}
     unknown = set(targets) - set(SEED_TARGETS)
     if unknown:
@@ -431,6 +491,10 @@ def seed_table_markdown(table: dict) -> str:
     def goals(p):
         return ", ".join(f"{k} {a} of {n}" for k, (a, n) in p["per_goal"].items())
 
+    def episodes(p):  # "18 of 100" for an evaluation interrupted before its end
+        asked = p.get("episodes_asked") or p["episodes"]
+        return f"{p['episodes']} of {asked}" if p["episodes"] < asked else f"{p['episodes']}"
+
     lines = ["| agent | habitual (episodes; per goal) | goal-directed (episodes; per goal) "
              "| GD / habit steps | move per step, habit / GD | per-seed targets |",
              "|---|---|---|---|---|---|"]
@@ -438,9 +502,9 @@ def seed_table_markdown(table: dict) -> str:
         h, g = r["habit"], r["goal_directed"]
         lines.append(
             f"| {r['agent']} | {h['success_rate']:.2f} / {h['steps_to_success']:.2f} / "
-            f"{h['wrong_goal_first_rate']:.2f} ({h['episodes']}; {goals(h)}) | "
+            f"{h['wrong_goal_first_rate']:.2f} ({episodes(h)}; {goals(h)}) | "
             f"{g['success_rate']:.2f} / {g['steps_to_success']:.2f} / "
-            f"{g['wrong_goal_first_rate']:.2f} ({g['episodes']}; {goals(g)}) | "
+            f"{g['wrong_goal_first_rate']:.2f} ({episodes(g)}; {goals(g)}) | "
             f"{r['steps_ratio']:.2f}x | {h['move_per_step']:.2f} / {g['move_per_step']:.2f} | "
             f"{'met' if r['meets'] else 'missed'} |")
     m = {k: f"{v[0]:.2f} ± {v[1]:.2f}" if np.isfinite(v[1]) else f"{v[0]:.2f}"
