@@ -52,8 +52,11 @@ def main(argv=None) -> dict:
               f"| {r['fewer']} / {r['same']} / {r['more']} "
               f"| {r['base_missed']}, {r['variant_missed']} "
               f"| {r['base_wrong_goal_first']}, {r['variant_wrong_goal_first']} |")
-    print(f"per-agent difference {result['difference']:+.2f} ± {result['difference_sem']:.2f} "
-          f"(s.e.m. over {len(result['rows'])}); {result['episodes']} episodes: fewer "
+    n = len(result["rows"])
+    spread = (f"± {result['difference_sem']:.2f} (s.e.m. over {n})" if n > 1
+              else "(one pair: no s.e.m.)")
+    print(f"per-agent difference {result['difference']:+.2f} {spread}; "
+          f"{result['episodes']} episodes: fewer "
           f"{result['fewer']}, same {result['same']}, more {result['more']}; missed "
           f"{result['base_missed']} -> {result['variant_missed']}, wrong goal first "
           f"{result['base_wrong_goal_first']} -> {result['variant_wrong_goal_first']}")

@@ -46,6 +46,11 @@ def test_each_pair_is_compared_episode_by_episode_and_the_differences_averaged(t
     assert "per-agent difference +3.67 ± 14.33 (s.e.m. over 2)" in capsys.readouterr().out
     only_first = paired.main(["--base", *base, "--variant", *variant, "--episodes", "1"])
     assert only_first["episodes"] == 2 and only_first["difference"] == pytest.approx(1.0)
+    capsys.readouterr()
+    one_pair = paired.main(["--base", base[0], "--variant", variant[0]])
+    assert one_pair["difference"] == pytest.approx(-32 / 3)
+    assert "per-agent difference -10.67 (one pair: no s.e.m.); 3 episodes" in (
+        capsys.readouterr().out)
 
 
 def test_episodes_with_different_goals_or_unpaired_lists_are_errors_naming_them(tmp_path,
