@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 
 from torchrl_aif.evaluation.aggregate import paired_episodes
@@ -52,9 +53,9 @@ def main(argv=None) -> dict:
               f"| {r['fewer']} / {r['same']} / {r['more']} "
               f"| {r['base_missed']}, {r['variant_missed']} "
               f"| {r['base_wrong_goal_first']}, {r['variant_wrong_goal_first']} |")
-    n = len(result["rows"])
-    spread = (f"± {result['difference_sem']:.2f} (s.e.m. over {n})" if n > 1
-              else "(one pair: no s.e.m.)")
+    # mean_sem gives no s.e.m. (nan) for one pair; seed_table's mean row tests it the same way
+    spread = (f"± {result['difference_sem']:.2f} (s.e.m. over {len(result['rows'])})"
+              if math.isfinite(result["difference_sem"]) else "(one pair: no s.e.m.)")
     print(f"per-agent difference {result['difference']:+.2f} {spread}; "
           f"{result['episodes']} episodes: fewer "
           f"{result['fewer']}, same {result['same']}, more {result['more']}; missed "
