@@ -20,6 +20,7 @@ implied move and is not scored.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 from pathlib import Path
 
@@ -118,7 +119,9 @@ def main(argv=None):
     parser.add_argument("--episodes", type=int, default=1)
     parser.add_argument("--seed", type=int, default=30000)
     parser.add_argument("--iterations", type=int, default=100)
-    parser.add_argument("--lr", type=float, default=0.05)
+    parser.add_argument("--lr", type=float, default=0.05,
+                        help="the gradient planner's step size (not read with --planner "
+                             "mode=cem)")
     parser.add_argument("--max-steps", type=int, default=None)
     parser.add_argument("--planner", action="append", default=[], metavar="KEY=VALUE",
                         help="another planner setting, as recipes/maze_goal_directed.py's "
@@ -131,6 +134,9 @@ def main(argv=None):
     try:
         cfg = apply_overrides(PlannerConfig(iterations=args.iterations, lr=args.lr),
                               args.planner)
+        if cfg.mode == "cem" and not any(o.partition("=")[0].strip() == "lr"
+                                         for o in args.planner):
+            cfg = dataclasses.replace(cfg, lr=PlannerConfig.lr)  # --lr's default is unread
     except ConfigError as err:
         parser.error(f"--planner: {err}")
     try:

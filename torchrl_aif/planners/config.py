@@ -11,7 +11,7 @@ scripts that inspect plans build the same planner from it.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 from typing import Literal
 
 from torchrl_aif.planners.active_inference import ActiveInferencePlanner
@@ -43,12 +43,34 @@ class PlannerConfig:
     compile: bool = False
 
 
+# the settings each mode reads and the other does not (CEM stops early by its own rule, every
+# sampling std of A^mu under min_std)
+GRADIENT_ONLY = ("lr", "decay", "warm_start", "early_stop", "early_stop_window",
+                 "early_stop_rtol", "prior_init_fraction", "habit_candidate", "compile")
+CEM_ONLY = ("num_elites",)
+
+
+def _refuse_the_other_modes_settings(p: PlannerConfig) -> None:
+    """A setting the chosen mode would not read is an error, not silently dropped."""
+    other, mode = (GRADIENT_ONLY, "gradient") if p.mode == "cem" else (CEM_ONLY, "cem")
+    defaults = {f.name: f.default for f in fields(PlannerConfig)}
+    changed = [name for name in other if getattr(p, name) != defaults[name]]
+    if changed:
+        names = ", ".join(f"planner.{name}={getattr(p, name)}" for name in changed)
+        raise ValueError(f"{names}: applies to the {mode} planner (planner.mode={mode}), "
+                         f"not to planner.mode={p.mode}; leave it at its default")
+
+
 def make_planner(world_model, p: PlannerConfig, goal_key="goal_observation"):
-    """The gradient (error-regression) planner, or CEM with ``p.mode="cem"``."""
+    """The gradient (error-regression) planner, or CEM with ``p.mode="cem"``.
+
+    A setting of the other mode set away from its default (``planner.lr`` with CEM,
+    ``planner.num_elites`` with the gradient planner) raises ``ValueError`` naming it.
+    """
+    if p.mode not in ("gradient", "cem"):
+        raise ValueError(f"planner.mode must be 'gradient' or 'cem', got {p.mode!r}")
+    _refuse_the_other_modes_settings(p)
     if p.mode == "cem":
-        if p.habit_candidate:
-            raise ValueError("planner.habit_candidate applies to the gradient planner "
-                             "(planner.mode=gradient), not to CEM")
         return CEMLatentPlanner(world_model, horizon=p.horizon, population=p.num_candidates,
                                 num_elites=p.num_elites, generations=p.iterations,
                                 goal_weight=p.goal_weight, prior_min_scale=p.prior_min_scale,
