@@ -20,7 +20,6 @@ implied move and is not scored.
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 from pathlib import Path
 
@@ -119,9 +118,9 @@ def main(argv=None):
     parser.add_argument("--episodes", type=int, default=1)
     parser.add_argument("--seed", type=int, default=30000)
     parser.add_argument("--iterations", type=int, default=100)
-    parser.add_argument("--lr", type=float, default=0.05,
-                        help="the gradient planner's step size (not read with --planner "
-                             "mode=cem)")
+    parser.add_argument("--lr", type=float, default=None,
+                        help="the gradient planner's step size (default 0.05; refused with "
+                             "--planner mode=cem)")
     parser.add_argument("--max-steps", type=int, default=None)
     parser.add_argument("--planner", action="append", default=[], metavar="KEY=VALUE",
                         help="another planner setting, as recipes/maze_goal_directed.py's "
@@ -132,11 +131,12 @@ def main(argv=None):
         parser.error(f"--episodes must be >= 1, got {args.episodes}")
     torch.set_num_threads(1)
     try:
-        cfg = apply_overrides(PlannerConfig(iterations=args.iterations, lr=args.lr),
+        # --lr's default is the gradient planner's; make_planner refuses an lr given to CEM
+        mode = apply_overrides(PlannerConfig(), args.planner).mode
+        lr = args.lr if args.lr is not None or mode == "cem" else 0.05
+        cfg = apply_overrides(PlannerConfig(iterations=args.iterations,
+                                            **({} if lr is None else {"lr": lr})),
                               args.planner)
-        if cfg.mode == "cem" and not any(o.partition("=")[0].strip() == "lr"
-                                         for o in args.planner):
-            cfg = dataclasses.replace(cfg, lr=PlannerConfig.lr)  # --lr's default is unread
     except ConfigError as err:
         parser.error(f"--planner: {err}")
     try:
