@@ -7,8 +7,9 @@ the actor's first action (``2 tanh(mu)``, deterministic) if that plan's ``z_t`` 
 the move the world model predicts for that ``z_t`` (the implied action: of a 9 x 9 grid of
 actions played from the start in the env, the one whose real next frame the decoder's
 prediction explains best; :func:`~torchrl_aif.evaluation.latent_action_agreement`), whether the
-plan started at the habit's plan (``--prior-init-fraction``) or at random (or is the habit's
-plan itself, ``--habit-candidate``), and which plan the
+plan started at the habit's plan (``--prior-init-fraction``), at a CEM search's elite
+(``--cem-starts``) or at random (or is the habit's plan itself, ``--habit-candidate``), and
+which plan the
 selection rule picks (``--keep-fraction``: the share kept, lowest free energy first). It shows
 whether the plans differ in how well they explain the goal, whether the actor would follow
 them, and whether the actor executes the move the model predicts for the plan.
@@ -18,6 +19,8 @@ them, and whether the actor executes the move the model predicts for the plan.
     python scripts/planner_candidates.py agents/gstart-seed2-57k.pt --goal 1
     python scripts/planner_candidates.py agents/apwcov-seed4-100k.pt --goal 0 \
         --prior-init-fraction 0.5 --habit-candidate
+    python scripts/planner_candidates.py agents/apwcov-seed4-100k.pt --goal 0 \
+        --iterations 200 --prior-init-fraction 0.5 --cem-starts 4 --seed 10000
 """
 
 from __future__ import annotations
@@ -50,6 +53,8 @@ def main(argv=None):
                         help="floor on the prior's scale in F's KLs (0: Eq. (6))")
     parser.add_argument("--habit-candidate", action="store_true",
                         help="add the habit's unoptimised plan as one more candidate")
+    parser.add_argument("--cem-starts", type=int, default=0,
+                        help="candidates started at a CEM search's best elites")
     parser.add_argument("--goal", type=int, default=0, help="goal index (0: south-east)")
     parser.add_argument("--starts", type=int, default=4)
     parser.add_argument("--seed", type=int, default=5)
@@ -64,7 +69,8 @@ def main(argv=None):
     planner = make_planner(world_model, PlannerConfig(
         iterations=args.iterations, lr=args.lr, prior_init_fraction=args.prior_init_fraction,
         keep_fraction=args.keep_fraction, rank_by=args.rank_by,
-        habit_candidate=args.habit_candidate, goal_weight=args.goal_weight,
+        habit_candidate=args.habit_candidate, cem_starts=args.cem_starts,
+        goal_weight=args.goal_weight,
         prior_min_scale=args.prior_min_scale))
     habit = agent.policy().module[0]  # steps 1-2 of the habitual policy (HabitualLatent)
     print(f"{args.run} ({frames} frames), {args.iterations} iterations, lr {args.lr}, "
@@ -106,7 +112,9 @@ def main(argv=None):
 def _origin(planner, k: int) -> str:
     if k >= planner.num_candidates:  # the last, with habit_candidate
         return "  habit's plan"
-    return "  habit start" if k < planner.num_prior_starts else "  random start"
+    if k < planner.num_prior_starts:
+        return "  habit start"
+    return "  CEM start" if k < planner.num_prior_starts + planner.cem_starts else "  random start"
 
 
 if __name__ == "__main__":

@@ -717,3 +717,64 @@ def test_the_planner_reads_every_eq6_setting_from_its_goal_free_energy_object():
     theta.requires_grad_(True)
     planner.plan_objective(theta, td["h"], td["c"], targets).sum().backward()
     assert theta.grad is not None and all(p.grad is None for p in model.parameters())
+
+
+def test_cem_starts_begin_at_the_searchs_best_elites_scored_as_the_search_scored_them():
+    from torchrl_aif.planners.cem import cem_search
+
+    model = _vector_model()
+    planner = ActiveInferencePlanner(model, horizon=3, num_candidates=6, iterations=1,
+                                     prior_init_fraction=0.5, cem_starts=2, cem_population=32,
+                                     cem_elites=4, cem_generations=3)
+    h, c = 0.1 * torch.randn(2, HIDDEN), 0.1 * torch.randn(2, HIDDEN)
+    targets = planner.free_energy.targets(torch.randn(2, 3), torch.randn(2, 3))
+    is_init = torch.ones(2, dtype=torch.bool)
+    torch.manual_seed(5)
+    theta = planner._initial_plan(h, c, is_init, targets)
+    torch.manual_seed(5)  # the same draws: the random plans, then the prior starts' noise
+    planner._random_plan((2, 6), "cpu", torch.float32)
+    torch.randn(2, 3, 4 * model.z_dim)
+    u, a_c, _ = cem_search(planner.free_energy, h, c, targets, population=32, num_elites=4,
+                           generations=3)
+    a_mu, a_sigma, logits = planner.objective.split(theta)
+    assert torch.equal(a_mu[:, 3:5], u[:, :2])  # slots 3, 4: after the three prior starts
+    assert torch.equal(logits[:, 3:5], a_c[:, :2])
+    scored = planner.free_energy(h, c, targets, torch.tanh(u[:, :2]), None, a_c[:, :2])
+    started = planner.free_energy(h, c, targets, torch.tanh(a_mu[:, 3:5]),
+                                  torch.nn.functional.softplus(a_sigma[:, 3:5]), logits[:, 3:5])
+    # the prior's scales along each elite's rollout: the KLs are those the search scored
+    torch.testing.assert_close(started.total, scored.total, rtol=1e-4, atol=1e-4)
+    assert (scored.total[:, 0] <= scored.total[:, 1]).all()  # the best elite first
+    assert not torch.allclose(a_mu[:, 5], u[:, 2])  # the last candidate is still random
+
+
+def test_cem_starts_are_searched_afresh_every_step_and_refined_with_the_others():
+    model = _vector_model()
+    planner = ActiveInferencePlanner(model, horizon=3, num_candidates=4, iterations=5,
+                                     lr=0.05, cem_starts=2, cem_population=16, cem_elites=4,
+                                     cem_generations=2, warm_start=True)
+    td = _td(model, batch=(2,))
+    out = _plan(planner, td)
+    assert out["z"].shape == (2, model.z_dim) and torch.isfinite(out["plan_free_energy"]).all()
+    refined = planner._previous_plan.clone()
+    td["is_init"] = torch.zeros(2, 1, dtype=torch.bool)
+    torch.manual_seed(1)
+    start = planner._initial_plan(td["h"], td["c"], td["is_init"].squeeze(-1),
+                                  planner.free_energy.targets(td["observation"],
+                                                              td["goal_observation"]))
+    a_mu, prev = planner.objective.split(start)[0], planner.objective.split(refined)[0]
+    assert torch.equal(a_mu[:, 2:, :-1], prev[:, 2:, 1:])  # warm-started as before
+    assert not torch.allclose(a_mu[:, :2, :-1], prev[:, :2, 1:])  # a new search's elites
+
+
+@pytest.mark.parametrize("kwargs, match", [
+    ({"cem_starts": -1}, "cem_starts must be an int >= 0"),
+    ({"cem_starts": True}, "cem_starts must be an int >= 0"),
+    ({"cem_starts": 5, "cem_elites": 4}, "cem_starts <= cem_elites <= cem_population"),
+    ({"cem_starts": 2, "cem_elites": 8, "cem_population": 4}, "cem_elites <= cem_population"),
+    ({"cem_starts": 3, "num_candidates": 4, "prior_init_fraction": 0.5},
+     r"plus the prior starts \(2, prior_init_fraction=0.5\) exceed num_candidates \(4\)"),
+])
+def test_cem_starts_refuse_settings_that_do_not_fit(kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        ActiveInferencePlanner(_vector_model(), **kwargs)

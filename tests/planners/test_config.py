@@ -77,3 +77,16 @@ def test_the_gradient_planner_refuses_cems_elites_and_names_every_such_setting()
         make_planner(model, config("cem", lr=0.05, decay=0.5))
     with pytest.raises(ValueError, match="planner.mode must be 'gradient' or 'cem'"):
         make_planner(model, PlannerConfig(mode="evolution"))
+
+
+def test_cem_starts_let_the_gradient_planner_read_num_elites_and_refuse_an_idle_search():
+    model = VariationalRNN.for_vectors(3, z_dim=2, hidden_size=8, embed_size=8)
+    planner = make_planner(model, PlannerConfig(cem_starts=3, cem_population=64,
+                                                cem_generations=5, num_elites=8))
+    assert (planner.cem_starts, planner.cem_population, planner.cem_elites,
+            planner.cem_generations) == (3, 64, 8, 5)
+    with pytest.raises(ValueError, match="planner.cem_population=64: sets the search that "
+                                         "planner.cem_starts > 0"):
+        make_planner(model, PlannerConfig(cem_population=64))
+    with pytest.raises(ValueError, match="planner.cem_starts=2: applies to the gradient"):
+        make_planner(model, config("cem", cem_starts=2))

@@ -70,3 +70,13 @@ def test_the_habits_own_plan_is_printed_as_a_17th_candidate_with_no_kl(capsys):
     assert len(habit) == 1 and float(re.search(r"KL\s+([\d.]+)", habit[0]).group(1)) < 0.5
     assert sum("habit start" in p for p in plans) == 8
     assert sum("random start" in p for p in plans) == 8
+
+
+def test_cem_starts_are_marked_after_the_habit_starts(capsys):
+    planner_candidates.main([AGENT, "--goal", "1", "--starts", "1", "--iterations", "10",
+                             "--prior-init-fraction", "0.5", "--cem-starts", "4"])
+    plans = [line for line in capsys.readouterr().out.splitlines()
+             if line.lstrip().startswith("F ")]
+    assert len(plans) == 16
+    assert [sum(f"{kind} start" in p for p in plans) for kind in ("habit", "CEM", "random")] \
+        == [8, 4, 4]

@@ -16,6 +16,7 @@ from torch import nn
 from torch.profiler import record_function
 
 from torchrl_aif.modules.world_model import VariationalRNN
+from torchrl_aif.planners.cem import cem_search
 from torchrl_aif.planners.common import LatentPlannerBase
 from torchrl_aif.planners.objective import GoalFreeEnergy
 from torchrl_aif.utils.attributes import Validated
@@ -147,6 +148,17 @@ class ActiveInferencePlanner(LatentPlannerBase):
             selected with the others (``num_candidates + 1`` in all), so the habit's plan is
             taken where it already reaches the goal soonest among the plans kept. Not the
             paper's. Default: ``False``.
+        cem_starts (int, optional): candidates (after the prior starts) that start, every step,
+            at the best elites of a cross-entropy search on the same free energy
+            (:func:`~torchrl_aif.planners.cem.cem_search`): their ``A^mu`` and ``A^c`` the
+            elites', their ``A^sigma`` the prior's scales along each elite's rollout (the
+            scales the search scored them at). The gradient then refines them with the
+            others. A global search puts starts in basins that the habit's plan and random
+            starts do not reach; 0 is the paper's. Not the paper's. Default: 0.
+        cem_population (int, optional): the search's plans per generation. Default: 256.
+        cem_elites (int, optional): its elites per generation; >= ``cem_starts``.
+            Default: 32.
+        cem_generations (int, optional): its generations per step. Default: 16.
         warm_start (bool, optional): start each env's candidates from its previous call's
             plans shifted by one step (the new last step drawn afresh; envs with ``is_init``
             and a changed batch start afresh). Off in the paper. Default: ``False``.
@@ -217,6 +229,9 @@ class ActiveInferencePlanner(LatentPlannerBase):
     num_candidates = Validated.positive_int()
     iterations = Validated.positive_int()
     early_stop_window = Validated.positive_int()
+    cem_population = Validated.positive_int()
+    cem_elites = Validated.positive_int()
+    cem_generations = Validated.positive_int()
 
     def __init__(
         self,
@@ -237,6 +252,10 @@ class ActiveInferencePlanner(LatentPlannerBase):
         prior_init_fraction: float = 0.0,
         prior_init_std: float = 0.3,
         habit_candidate: bool = False,
+        cem_starts: int = 0,
+        cem_population: int = 256,
+        cem_elites: int = 32,
+        cem_generations: int = 16,
         warm_start: bool = False,
         early_stop: bool = False,
         early_stop_window: int = 50,
@@ -262,6 +281,19 @@ class ActiveInferencePlanner(LatentPlannerBase):
             raise TypeError("habit_candidate must be a bool, got "
                             f"{type(habit_candidate).__name__}")
         self.habit_candidate = habit_candidate
+        if isinstance(cem_starts, bool) or not isinstance(cem_starts, int) or cem_starts < 0:
+            raise ValueError(f"cem_starts must be an int >= 0, got {cem_starts!r}")
+        self.cem_population, self.cem_elites = cem_population, cem_elites
+        self.cem_generations = cem_generations
+        if cem_starts > cem_elites or cem_elites > cem_population:
+            raise ValueError("need cem_starts <= cem_elites <= cem_population, got "
+                             f"{cem_starts}, {cem_elites}, {cem_population}")
+        if self.num_prior_starts + cem_starts > num_candidates:
+            raise ValueError(
+                f"cem_starts ({cem_starts}) plus the prior starts ({self.num_prior_starts}, "
+                f"prior_init_fraction={prior_init_fraction}) exceed num_candidates "
+                f"({num_candidates})")
+        self.cem_starts = cem_starts
         self.warm_start, self.early_stop = bool(warm_start), bool(early_stop)
         self.early_stop_window, self.early_stop_rtol = early_stop_window, early_stop_rtol
         # not a registered submodule: the world model's weights appear once in state_dict()
@@ -319,7 +351,27 @@ class ActiveInferencePlanner(LatentPlannerBase):
         scale = torch.stack(scales, -2).flatten(-2).clamp_min(1e-6)
         return a_mu, scale + torch.log(-torch.expm1(-scale))  # softplus^-1, overflow-free
 
-    def _initial_plan(self, h, c, is_init):
+    @torch.no_grad()
+    def _cem_starts(self, h, c, targets):
+        """Flat plans ``[E, cem_starts, plan_size]`` at the best elites of a CEM search."""
+        u, a_c, _ = cem_search(self.free_energy, h, c, targets,
+                               population=self.cem_population, num_elites=self.cem_elites,
+                               generations=self.cem_generations)
+        u, a_c = u[:, : self.cem_starts], a_c[:, : self.cem_starts]
+        # the prior's scales along each elite's rollout from h_{t-2}: its KLs as scored
+        z = torch.tanh(u)
+        h_t = h.unsqueeze(1).expand(*z.shape[:2], h.shape[-1])
+        c_t = c.unsqueeze(1).expand_as(h_t)
+        scales = []
+        for k in range(z.shape[-2]):
+            scales.append(self.world_model.prior(h_t)[1])
+            h_t, c_t = self.world_model.rnn(z[..., k, :], h_t, c_t)
+        floor = max(1e-6, self.free_energy.prior_min_scale)  # the KLs' floor, as scored
+        scale = torch.stack(scales, -2).clamp_min(floor)
+        a_sigma = scale + torch.log(-torch.expm1(-scale))  # softplus^-1, overflow-free
+        return torch.cat([u.flatten(-2), a_sigma.flatten(-2), a_c], -1)
+
+    def _initial_plan(self, h, c, is_init, targets=None):
         n_env, device, dtype = h.shape[0], h.device, h.dtype
         theta = self._random_plan((n_env, self.num_candidates), device, dtype)
         n_prior = self.num_prior_starts
@@ -330,6 +382,10 @@ class ActiveInferencePlanner(LatentPlannerBase):
             noise = torch.randn(n_env, n_prior, n, device=device, dtype=dtype)
             theta[:, :n_prior, :n] = habitual[0].unsqueeze(1) + self.prior_init_std * noise
         theta = self._warm(theta, is_init)
+        if self.cem_starts:  # made afresh every step, after the warm start
+            if targets is None:
+                raise ValueError("cem_starts needs the plan's targets to search on")
+            theta[:, n_prior: n_prior + self.cem_starts] = self._cem_starts(h, c, targets)
         if self.habit_candidate:  # made afresh every step, never warm-started; A^c = 0
             a_c = torch.zeros(n_env, self.horizon, device=device, dtype=dtype)
             theta = torch.cat([theta, torch.cat([*habitual, a_c], -1).unsqueeze(1)], 1)
@@ -393,7 +449,7 @@ class ActiveInferencePlanner(LatentPlannerBase):
 
     def _candidates(self, h, c, targets, is_init):
         step, params = self._step_fn(), self._frozen_params()
-        theta = self._initial_plan(h, c, is_init)
+        theta = self._initial_plan(h, c, is_init, targets)
         square_avg = torch.zeros_like(theta)
         # the habit's candidate keeps its A^mu, A^sigma: only its A^c is optimised
         fixed = theta[:, -1, : self.plan_size - self.horizon].clone() \

@@ -8,7 +8,7 @@ from torchrl_aif.modules.world_model import VariationalRNN
 from torchrl_aif.planners.common import LatentPlannerBase
 from torchrl_aif.utils.attributes import Validated
 
-__all__ = ["CEMLatentPlanner"]
+__all__ = ["CEMLatentPlanner", "cem_search"]
 
 
 class CEMLatentPlanner(LatentPlannerBase):
@@ -107,28 +107,48 @@ class CEMLatentPlanner(LatentPlannerBase):
 
     @torch.no_grad()
     def _candidates(self, h, c, targets, is_init):
-        n_env, steps, zd = h.shape[0], self.horizon + 1, self.world_model.z_dim
-        mean_u = h.new_zeros(n_env, 1, steps, zd)
-        std_u = torch.full_like(mean_u, self.init_std)
-        mean_c = h.new_zeros(n_env, 1, self.horizon)
-        std_c = torch.full_like(mean_c, self.init_logit_std)
-        generation = 0
-        for generation in range(1, self.generations + 1):  # noqa: B007
-            u = mean_u + std_u * torch.randn(n_env, self.population, steps, zd,
-                                             dtype=h.dtype, device=h.device)
-            a_c = mean_c + std_c * torch.randn(n_env, self.population, self.horizon,
-                                               dtype=h.dtype, device=h.device)
-            fe = self.free_energy(h, c, targets, torch.tanh(u), None, a_c).total
-            elite = fe.topk(self.num_elites, -1, largest=False).indices
-            u = u.gather(1, elite[..., None, None].expand(-1, -1, steps, zd))
-            a_c = a_c.gather(1, elite[..., None].expand(-1, -1, self.horizon))
-            s = self.smoothing
-            mean_u = s * mean_u + (1 - s) * u.mean(1, keepdim=True)
-            std_u = s * std_u + (1 - s) * u.std(1, keepdim=True, correction=0)
-            mean_c = s * mean_c + (1 - s) * a_c.mean(1, keepdim=True)
-            std_c = s * std_c + (1 - s) * a_c.std(1, keepdim=True, correction=0)
-            if self.early_stop and bool((std_u < self.min_std).all()):
-                break
-        u = torch.cat([u, mean_u], 1)
-        a_c = torch.cat([a_c, mean_c], 1)
+        u, a_c, generation = cem_search(
+            self.free_energy, h, c, targets, population=self.population,
+            num_elites=self.num_elites, generations=self.generations, init_std=self.init_std,
+            init_logit_std=self.init_logit_std, min_std=self.min_std,
+            smoothing=self.smoothing, early_stop=self.early_stop)
         return torch.tanh(u), None, a_c, generation
+
+
+@torch.no_grad()
+def cem_search(free_energy, h, c, targets, population=256, num_elites=32, generations=30,
+               init_std=1.0, init_logit_std=1.0, min_std=0.05, smoothing=0.0,
+               early_stop=True):
+    """The cross-entropy search of :class:`CEMLatentPlanner` on ``free_energy`` (a
+    :class:`~torchrl_aif.planners.objective.GoalFreeEnergy`) from carried states ``h, c
+    [E, H]``.
+
+    Returns ``(u [E, num_elites + 1, N + 1, z_dim], a_c [E, num_elites + 1, N],
+    generations)``: the pre-``tanh`` latents ``A^mu`` and the logits ``A^c`` of the last
+    generation's elites, in increasing free energy (scored with each posterior scale at the
+    prior's), then the final sampling mean; and the generations run.
+    """
+    n_env, steps, zd = h.shape[0], free_energy.horizon + 1, free_energy.world_model.z_dim
+    horizon = free_energy.horizon
+    mean_u = h.new_zeros(n_env, 1, steps, zd)
+    std_u = torch.full_like(mean_u, init_std)
+    mean_c = h.new_zeros(n_env, 1, horizon)
+    std_c = torch.full_like(mean_c, init_logit_std)
+    generation = 0
+    for generation in range(1, generations + 1):  # noqa: B007
+        u = mean_u + std_u * torch.randn(n_env, population, steps, zd,
+                                         dtype=h.dtype, device=h.device)
+        a_c = mean_c + std_c * torch.randn(n_env, population, horizon,
+                                           dtype=h.dtype, device=h.device)
+        fe = free_energy(h, c, targets, torch.tanh(u), None, a_c).total
+        elite = fe.topk(num_elites, -1, largest=False).indices  # sorted: the best first
+        u = u.gather(1, elite[..., None, None].expand(-1, -1, steps, zd))
+        a_c = a_c.gather(1, elite[..., None].expand(-1, -1, horizon))
+        s = smoothing
+        mean_u = s * mean_u + (1 - s) * u.mean(1, keepdim=True)
+        std_u = s * std_u + (1 - s) * u.std(1, keepdim=True, correction=0)
+        mean_c = s * mean_c + (1 - s) * a_c.mean(1, keepdim=True)
+        std_c = s * std_c + (1 - s) * a_c.std(1, keepdim=True, correction=0)
+        if early_stop and bool((std_u < min_std).all()):
+            break
+    return torch.cat([u, mean_u], 1), torch.cat([a_c, mean_c], 1), generation

@@ -34,26 +34,39 @@ class PlannerConfig:
     early_stop_rtol: float = 1e-3
     prior_init_fraction: float = 0.0  # share of candidates started at the habitual plan
     habit_candidate: bool = False  # one more candidate: the habit's plan, only its c optimised
+    cem_starts: int = 0  # candidates started at a CEM search's best elites, every step
+    cem_population: int = 256  # that search's plans per generation (num_elites its elites)
+    cem_generations: int = 16
     goal_weight: float = 1.0  # beta on the goal term of F; 1 is Eq. (6)
     prior_min_scale: float = 0.0  # floor on the prior's scale in F's KLs; 0 is Eq. (6)
     readback: bool = False  # the actor acts on the posterior's reading of the plan's next frame
     keep_fraction: float = 0.5  # the paper's lower half; 1/num_candidates: the lowest F
     rank_by: Literal["free_energy", "goal"] = "free_energy"  # what the kept share is lowest in
-    num_elites: int = 32  # CEM only
+    num_elites: int = 32  # CEM, or the gradient planner's search with cem_starts > 0
     compile: bool = False
 
 
 # the settings each mode reads and the other does not (CEM stops early by its own rule, every
 # sampling std of A^mu under min_std)
 GRADIENT_ONLY = ("lr", "decay", "warm_start", "early_stop", "early_stop_window",
-                 "early_stop_rtol", "prior_init_fraction", "habit_candidate", "compile")
-CEM_ONLY = ("num_elites",)
+                 "early_stop_rtol", "prior_init_fraction", "habit_candidate", "cem_starts",
+                 "cem_population", "cem_generations", "compile")
+CEM_ONLY = ("num_elites",)  # ... and the gradient planner's search, where cem_starts > 0
 
 
 def _refuse_the_other_modes_settings(p: PlannerConfig) -> None:
     """A setting the chosen mode would not read is an error, not silently dropped."""
     other, mode = (GRADIENT_ONLY, "gradient") if p.mode == "cem" else (CEM_ONLY, "cem")
+    if p.mode == "gradient" and p.cem_starts > 0:
+        other = ()
     defaults = {f.name: f.default for f in fields(PlannerConfig)}
+    if p.mode == "gradient" and p.cem_starts == 0:
+        idle = [name for name in ("cem_population", "cem_generations")
+                if getattr(p, name) != defaults[name]]
+        if idle:
+            names = ", ".join(f"planner.{name}={getattr(p, name)}" for name in idle)
+            raise ValueError(f"{names}: sets the search that planner.cem_starts > 0 starts "
+                             "candidates from; with planner.cem_starts=0 nothing reads it")
     changed = [name for name in other if getattr(p, name) != defaults[name]]
     if changed:
         names = ", ".join(f"planner.{name}={getattr(p, name)}" for name in changed)
@@ -83,6 +96,8 @@ def make_planner(world_model, p: PlannerConfig, goal_key="goal_observation"):
                                   early_stop_rtol=p.early_stop_rtol,
                                   prior_init_fraction=p.prior_init_fraction,
                                   habit_candidate=p.habit_candidate,
+                                  cem_starts=p.cem_starts, cem_population=p.cem_population,
+                                  cem_elites=p.num_elites, cem_generations=p.cem_generations,
                                   goal_weight=p.goal_weight, compile=p.compile,
                                   prior_min_scale=p.prior_min_scale,
                                   keep_fraction=p.keep_fraction, rank_by=p.rank_by,
