@@ -8,7 +8,11 @@ Variants, all in this process with the same seeds and the same initial plans:
   (the model's parameters frozen with ``requires_grad_(False)`` for the call);
 - ``planner``: :class:`torchrl_aif.planners.ActiveInferencePlanner`, eager;
 - ``planner+compile``: the same with ``compile=True`` (skipped, with the reason, where
-  ``torch.compile`` fails).
+  ``torch.compile`` fails);
+- ``planner+cem`` (with ``--cem-starts K``): the eager planner with ``cem_starts=K``, a
+  cross-entropy search of 16 generations of 256 plans each step whose best ``K`` elites
+  start that many candidates (its ``ms/iter`` divides the search's time among the
+  iterations too; ``ratio`` is its time over ``planner``'s).
 
 Before any timing, ``naive`` and ``planner`` plan for two envs from the same state and initial
 plans, and must choose the same ``z_t`` within ``--tolerance``. The check runs in float64: in
@@ -25,10 +29,11 @@ each step (a decoder batch of ``16 * envs``), the reading most favourable to it.
     python benchmarks/planner.py --iterations 20      # quick; the ratios keep their meaning
     python benchmarks/planner.py --checkpoint runs/paper-seed0 --json planner.json
     python benchmarks/planner.py --iterations 10 --envs 1 --profile
+    python benchmarks/planner.py --iterations 200 --envs 1 --cem-starts 4 --no-compile
 
-``--checkpoint`` is a training run directory (its latest checkpoint is used) or a state file
-holding ``{"agent": state_dict}`` with the world model's keys prefixed
-``world_model.``; its sizes are read from the weights. Without one, the maze default
+``--checkpoint`` is a training run directory (its latest checkpoint is used), a released
+agent (``agents/<name>.pt``) or a state file holding ``{"agent": state_dict}`` with the world
+model's keys prefixed ``world_model.``; its sizes are read from the weights. Without one, the maze default
 ``VariationalRNN.for_pixels(z_dim=16, hidden_size=256, embed_size=256)`` with random weights
 is timed (the cost does not depend on the weights).
 """
@@ -118,9 +123,12 @@ def load_world_model(checkpoint: str | None) -> VariationalRNN:
     if os.path.isdir(checkpoint):  # a training run directory: its latest checkpoint
         state = CheckpointManager(checkpoint).load()["agent"]
     else:
-        state = torch.load(checkpoint, map_location="cpu", weights_only=False)["agent"]
-    state = {k[len("world_model."):]: v for k, v in state.items()
-             if k.startswith("world_model.")}
+        state = torch.load(checkpoint, map_location="cpu", weights_only=False)
+    if "world_model" in state:  # a released agent (agents/<name>.pt)
+        state = state["world_model"]
+    else:
+        state = {k[len("world_model."):]: v for k, v in state["agent"].items()
+                 if k.startswith("world_model.")}
     channels = state["encoder.convs.0.weight"].shape[1]
     z_dim = state["rnn.cell.weight_ih"].shape[1]
     hidden = state["rnn.cell.weight_hh"].shape[1]
@@ -221,6 +229,8 @@ def main(argv=None):
     parser.add_argument("--threads", type=int, default=None)
     parser.add_argument("--profile", action="store_true",
                         help="print a torch.profiler table of the eager planner (first --envs)")
+    parser.add_argument("--cem-starts", type=int, default=0,
+                        help="also time the planner with this many CEM-seeded candidates")
     parser.add_argument("--json", default=None)
     args = parser.parse_args(argv)
     if args.threads:
@@ -236,11 +246,11 @@ def main(argv=None):
           f"{world_model.hidden_size}; {args.candidates} candidates, horizon {args.horizon}, "
           f"{args.iterations} iterations per env step")
 
-    def make_planner(compile_, model=world_model):
+    def make_planner(compile_, model=world_model, cem_starts=0):
         return ActiveInferencePlanner(model, horizon=args.horizon,
                                       num_candidates=args.candidates,
                                       iterations=args.iterations, compile=compile_,
-                                      write_predictions=False)
+                                      cem_starts=cem_starts, write_predictions=False)
 
     planner = make_planner(False)
     # Correctness first: same state, same initial plans, same chosen z_t. In float64 the
@@ -285,6 +295,9 @@ def main(argv=None):
         else:
             print(f"planner+compile skipped: {caught[-1].message if caught else 'failed'}")
 
+    if args.cem_starts:
+        variants["planner+cem"] = make_planner(False, cem_starts=args.cem_starts)
+
     rows = []
     for n_env in args.envs:
         td = make_inputs(world_model, n_env, args.seed)
@@ -310,18 +323,20 @@ def main(argv=None):
                 "variant": name, "envs": n_env, "ms_per_iteration": ms_iter,
                 "s_per_call": seconds,
                 "speedup_vs_naive": best["naive"] / seconds if "naive" in best else None,
+                "ratio_vs_planner": seconds / best["planner"],
                 "env_steps_per_s": n_env / seconds, "gflop_per_iteration": flops / 1e9,
                 "gflops": flops / 1e6 / ms_iter,
             })
 
     header = (f"{'variant':<16}{'envs':>5}{'ms/iter':>10}{'s/call':>9}{'speedup':>9}"
-              f"{'env-steps/s':>13}{'GFLOP/it':>10}{'GFLOP/s':>9}")
+              f"{'ratio':>7}{'env-steps/s':>13}{'GFLOP/it':>10}{'GFLOP/s':>9}")
     print(header)
     print("-" * len(header))
     for r in rows:
         speedup = "-" if r["speedup_vs_naive"] is None else f"{r['speedup_vs_naive']:.2f}"
         print(f"{r['variant']:<16}{r['envs']:>5}{r['ms_per_iteration']:>10.2f}"
-              f"{r['s_per_call']:>9.3f}{speedup:>9}{r['env_steps_per_s']:>13.3f}"
+              f"{r['s_per_call']:>9.3f}{speedup:>9}{r['ratio_vs_planner']:>7.2f}"
+              f"{r['env_steps_per_s']:>13.3f}"
               f"{r['gflop_per_iteration']:>10.3f}{r['gflops']:>9.1f}")
     print(f"(one call plans one env step for all its envs, at {args.iterations} iterations; "
           f"the paper's 1000 take {1000 / args.iterations:g}x as long. GFLOP/it counts the "

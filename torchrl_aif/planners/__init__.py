@@ -8,7 +8,7 @@ method. Either sits in the acting policy in place of the posterior and prior ste
 """
 
 from torchrl_aif.planners.active_inference import ActiveInferencePlanner
-from torchrl_aif.planners.cem import CEMLatentPlanner
+from torchrl_aif.planners.cem import CEMLatentPlanner, cem_search
 from torchrl_aif.planners.common import LatentPlannerBase
 from torchrl_aif.planners.goals import goal_from_replay
 from torchrl_aif.planners.objective import (
@@ -28,6 +28,7 @@ __all__ = [
     "GoalFreeEnergy",
     "LatentPlannerBase",
     "PlanFreeEnergy",
+    "cem_search",
     "expected_steps",
     "goal_from_replay",
     "plan_free_energy",
