@@ -34,8 +34,8 @@ each step (a decoder batch of ``16 * envs``), the reading most favourable to it.
 ``--checkpoint`` is a training run directory (its latest checkpoint is used), a released
 agent (``agents/<name>.pt``) or a state file holding ``{"agent": state_dict}`` with the world
 model's keys prefixed ``world_model.``; its sizes are read from the weights. Without one, the
-maze default ``VariationalRNN.for_pixels(z_dim=16, hidden_size=256, embed_size=256)`` with random weights
-is timed (the cost does not depend on the weights).
+maze default ``VariationalRNN.for_pixels(z_dim=16, hidden_size=256, embed_size=256)`` with
+random weights is timed (the cost does not depend on the weights).
 """
 
 from __future__ import annotations
