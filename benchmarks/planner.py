@@ -18,7 +18,11 @@ Before any timing, ``naive`` and ``planner`` plan for two envs from the same sta
 plans, and must choose the same ``z_t`` within ``--tolerance``. The check runs in float64: in
 float32 the batched decoder sums in another order than the per-step one, and RMSProp's
 nearly sign-like steps let such rounding differences grow over the iterations (about 1e-7 after
-30 iterations, 4e-5 after 200), so the float32 difference is printed beside it. Then, for 1, 8
+30 iterations, 4e-5 after 200), so the float32 difference is printed beside it. A trained
+agent's sharp prior makes the rounding grow much faster: with
+``--checkpoint agents/apwcov-seed4-100k.pt`` the float64 difference is 1.8e-7 after 30
+iterations and 8.5e-3 after 100 (past the tolerance), so check trained weights at
+``--iterations 30`` and time them at any count. Then, for 1, 8
 and 32 envs planned at once (``--envs``), each variant's planning call is timed (best of
 ``--repeats``, the variants interleaved), and the FLOPs of one iteration (the free energy and
 its gradient, ``torch.utils.flop_counter``) give the achieved GFLOP/s beside this machine's
