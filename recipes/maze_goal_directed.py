@@ -15,9 +15,10 @@ episode, with ``c_tau`` under each prediction).
     python recipes/maze_goal_directed.py run=runs/paper-seed0 episodes=4 planner.mode=cem
     python recipes/maze_goal_directed.py agent=agents/steer-seed0-40k.pt episodes=4 \
         planner.iterations=100 planner.lr=0.05     # a released agent, no run directory
-    python recipes/maze_goal_directed.py agent=agents/cov10-seed3-100k.pt episodes=20 \
-        seed=30000 planner.iterations=100 planner.lr=0.05 planner.prior_init_fraction=0.5 \
-        planner.warm_start=true                    # the README's newest setting, at weight 1
+    python recipes/maze_goal_directed.py agent=agents/apwcov-seed3-100k.pt episodes=30 \
+        seed=30000 planner.iterations=200 planner.lr=0.05 planner.prior_init_fraction=0.5 \
+        planner.warm_start=true planner.readback=true planner.cem_starts=4
+        # the README's newest setting (100k agents), at weight 1
 
 The planner's defaults are the paper's (1000 iterations, lr 0.005, goal weight 1).
 """
