@@ -24,6 +24,11 @@ from torchrl_aif.utils.attributes import Validated
 __all__ = ["ActiveInferencePlanner", "LatentPlannerBase"]  # the base re-exported from common
 
 
+def _softplus_inverse(scale: torch.Tensor) -> torch.Tensor:
+    """``A^sigma`` whose ``softplus`` is ``scale`` (> 0), without overflow."""
+    return scale + torch.log(-torch.expm1(-scale))
+
+
 class _PlanObjective(nn.Module):
     """``theta -> F`` for flat plan tensors; a module so that the frozen weights can be passed
     in detached with ``torch.func.functional_call`` (no weight gradients are built). The
@@ -349,7 +354,7 @@ class ActiveInferencePlanner(LatentPlannerBase):
             scales.append(scale)
         a_mu = torch.atanh(torch.stack(locs, -2).clamp(-0.999, 0.999)).flatten(-2)
         scale = torch.stack(scales, -2).flatten(-2).clamp_min(1e-6)
-        return a_mu, scale + torch.log(-torch.expm1(-scale))  # softplus^-1, overflow-free
+        return a_mu, _softplus_inverse(scale)
 
     @torch.no_grad()
     def _cem_starts(self, h, c, targets):
@@ -367,8 +372,7 @@ class ActiveInferencePlanner(LatentPlannerBase):
             scales.append(self.world_model.prior(h_t)[1])
             h_t, c_t = self.world_model.rnn(z[..., k, :], h_t, c_t)
         floor = max(1e-6, self.free_energy.prior_min_scale)  # the KLs' floor, as scored
-        scale = torch.stack(scales, -2).clamp_min(floor)
-        a_sigma = scale + torch.log(-torch.expm1(-scale))  # softplus^-1, overflow-free
+        a_sigma = _softplus_inverse(torch.stack(scales, -2).clamp_min(floor))
         return torch.cat([u.flatten(-2), a_sigma.flatten(-2), a_c], -1)
 
     def _initial_plan(self, h, c, is_init, targets=None):

@@ -56,20 +56,24 @@ CEM_ONLY = ("num_elites",)  # ... and the gradient planner's search, where cem_s
 
 def _refuse_the_other_modes_settings(p: PlannerConfig) -> None:
     """A setting the chosen mode would not read is an error, not silently dropped."""
-    other, mode = (GRADIENT_ONLY, "gradient") if p.mode == "cem" else (CEM_ONLY, "cem")
-    if p.mode == "gradient" and p.cem_starts > 0:
-        other = ()
     defaults = {f.name: f.default for f in fields(PlannerConfig)}
-    if p.mode == "gradient" and p.cem_starts == 0:
-        idle = [name for name in ("cem_population", "cem_generations")
-                if getattr(p, name) != defaults[name]]
+
+    def changed(names):
+        return ", ".join(f"planner.{name}={getattr(p, name)}" for name in names
+                         if getattr(p, name) != defaults[name])
+
+    if p.mode == "cem":
+        other, mode = GRADIENT_ONLY, "gradient"
+    elif p.cem_starts == 0:  # no search: its settings and CEM's elites are read by nothing
+        idle = changed(("cem_population", "cem_generations"))
         if idle:
-            names = ", ".join(f"planner.{name}={getattr(p, name)}" for name in idle)
-            raise ValueError(f"{names}: sets the search that planner.cem_starts > 0 starts "
+            raise ValueError(f"{idle}: sets the search that planner.cem_starts > 0 starts "
                              "candidates from; with planner.cem_starts=0 nothing reads it")
-    changed = [name for name in other if getattr(p, name) != defaults[name]]
-    if changed:
-        names = ", ".join(f"planner.{name}={getattr(p, name)}" for name in changed)
+        other, mode = CEM_ONLY, "cem"
+    else:  # the gradient planner's search reads num_elites
+        return
+    names = changed(other)
+    if names:
         raise ValueError(f"{names}: applies to the {mode} planner (planner.mode={mode}), "
                          f"not to planner.mode={p.mode}; leave it at its default")
 
