@@ -438,6 +438,21 @@ def test_the_habit_candidate_is_the_habits_plan_with_only_its_goal_timing_optimi
     assert planner(td.clone())["z"].shape == (2, 2)
 
 
+def test_the_habit_candidate_has_zero_kl_where_the_prior_scale_is_floored():
+    model = _vector_model()
+    # a floor above every scale of this untrained prior (all below 1): each KL sees 2.0
+    planner = ActiveInferencePlanner(model, horizon=3, num_candidates=2, iterations=1,
+                                     lr=1e-6, habit_candidate=True, prior_min_scale=2.0)
+    td = _td(model, batch=(2,))
+    with torch.no_grad():
+        assert model.prior(td["h"])[1].max() < 2.0
+    torch.manual_seed(0)
+    plans = planner.candidates(td.clone())
+    # its A^sigma is softplus^-1 of the floored scale, so the posterior equals the prior
+    torch.testing.assert_close(plans["kl"][:, -1], torch.zeros(2), atol=1e-4, rtol=0)
+    assert (plans["kl"][:, :-1] > 1.0).all()  # the random starts pay for leaving the prior
+
+
 def test_the_habit_candidate_is_chosen_where_it_explains_the_goal_best():
     model = _vector_model()
     planner = ActiveInferencePlanner(model, horizon=3, num_candidates=4, iterations=1,

@@ -346,15 +346,20 @@ class ActiveInferencePlanner(LatentPlannerBase):
     def _prior_rollout(self, h, c):
         """The habit's plan: ``A^mu``, ``atanh`` of the prior means along the rollout that
         feeds each prior mean back into the LSTM, from ``h_{t-2}``, and the ``A^sigma`` whose
-        ``softplus`` is the prior's scales there; each ``[E, (N + 1) * z_dim]``."""
+        ``softplus`` is the prior's scales there, floored as the KLs floor them; each
+        ``[E, (N + 1) * z_dim]``."""
         h_t, c_t, locs, scales = h, c, [], []
         for _ in range(self.horizon + 1):
             h_t, c_t, _, loc, scale = self.world_model.prior_step(h_t, c_t, sample=False)
             locs.append(loc)
             scales.append(scale)
         a_mu = torch.atanh(torch.stack(locs, -2).clamp(-0.999, 0.999)).flatten(-2)
-        scale = torch.stack(scales, -2).flatten(-2).clamp_min(1e-6)
-        return a_mu, _softplus_inverse(scale)
+        return a_mu, self._scored_sigma(torch.stack(scales, -2).flatten(-2))
+
+    def _scored_sigma(self, scale: torch.Tensor) -> torch.Tensor:
+        """``A^sigma`` whose ``softplus`` is the prior's ``scale`` floored as the KLs floor it
+        (``prior_min_scale``), so that a plan at the prior's means has zero KL."""
+        return _softplus_inverse(scale.clamp_min(max(1e-6, self.free_energy.prior_min_scale)))
 
     @torch.no_grad()
     def _cem_starts(self, h, c, targets):
@@ -371,8 +376,7 @@ class ActiveInferencePlanner(LatentPlannerBase):
         for k in range(z.shape[-2]):
             scales.append(self.world_model.prior(h_t)[1])
             h_t, c_t = self.world_model.rnn(z[..., k, :], h_t, c_t)
-        floor = max(1e-6, self.free_energy.prior_min_scale)  # the KLs' floor, as scored
-        a_sigma = _softplus_inverse(torch.stack(scales, -2).clamp_min(floor))
+        a_sigma = self._scored_sigma(torch.stack(scales, -2))  # its KLs, as scored
         return torch.cat([u.flatten(-2), a_sigma.flatten(-2), a_c], -1)
 
     def _initial_plan(self, h, c, is_init, targets=None):
