@@ -105,6 +105,8 @@ def test_seed_table_rows_ratio_and_targets(tmp_path):
     a, b = table["rows"]
     assert a["steps_ratio"] == pytest.approx(0.6) and b["steps_ratio"] == pytest.approx(0.75)
     assert b["habit"]["per_goal"] == {"south_east": [2, 2], "north_west": [1, 2]}
+    # steps of the episodes that reached each goal (the missed north-west one left out)
+    assert b["habit"]["per_goal_steps"] == {"south_east": [8, 8, 8.0], "north_west": [8, 8, 8.0]}
     assert b["habit"]["move_per_step"] == pytest.approx(1.5)
     assert a["meets"] and not b["meets"]  # b: habit 0.75 < 0.8, wrong goal first 0.25 > 0.10
     assert b["checks"] == {"habit_each": False, "goal_directed_each": True,
@@ -115,7 +117,8 @@ def test_seed_table_rows_ratio_and_targets(tmp_path):
     assert table["met"] == {"habit_each": False, "habit_mean": False, "goal_directed_each": True,
                             "wrong_goal_first_each": False, "steps_ratio_mean": True}
     text = seed_table_markdown(table)
-    assert "| a.pt | 1.00 / 10.00 / 0.50 (2; south_east 1 of 1, north_west 1 of 1) |" in text
+    assert ("| a.pt | 1.00 / 10.00 / 0.50 (2; south_east 1 of 1 in 10, north_west 1 of 1 in 10) |"
+            in text)
     assert "| 0.60x | 1.50 / 1.50 | met |" in text
     assert "0.68 ± 0.07x" in text and "habit_mean (>= 0.9): MISSED" in text
 
@@ -140,6 +143,23 @@ def test_seed_table_rows_ratio_and_targets(tmp_path):
                              seed=10000)
     with pytest.raises(ValueError, match="same test episodes"):
         seed_table(hab[:1], [other_seed])
+
+
+def test_seed_table_prints_each_goals_step_range_and_mean(tmp_path):
+    from torchrl_aif.evaluation.aggregate import seed_table, seed_table_markdown
+
+    # plans: south-east reached in 5 and 7 steps, north-west in 9, 27 and 12, one missed
+    hab = _evaluation(tmp_path, "h", "habitual", "a.pt", [(0, True, 10, False)] * 2)
+    gd = _evaluation(tmp_path, "g", "goal_directed", "a.pt", [
+        (0, True, 5, False), (0, True, 7, False), (1, True, 9, False), (1, True, 27, True),
+        (1, True, 12, False), (1, False, 40, False)])
+    g = seed_table([hab], [gd])["rows"][0]["goal_directed"]
+    assert g["per_goal_steps"] == {"south_east": [5, 7, 6.0], "north_west": [9, 27, 16.0]}
+    text = seed_table_markdown(seed_table([hab], [gd]))
+    assert ("(6; south_east 2 of 2 in 5-7 (mean 6.00), north_west 3 of 4 in 9-27 (mean 16.00))"
+            in text)
+    never = _evaluation(tmp_path, "n", "goal_directed", "a.pt", [(1, False, 40, False)])
+    assert "(1; north_west 0 of 1) |" in seed_table_markdown(seed_table([hab], [never]))
 
 
 def test_seed_table_script_prints_the_table_and_writes_json(tmp_path):
@@ -225,11 +245,12 @@ def test_seed_table_and_pairs_read_an_evaluation_interrupted_before_its_end(tmp_
     assert g["success_rate"] == pytest.approx(2 / 3) and g["steps_to_success"] == 7.0
     assert g["wrong_goal_first_rate"] == pytest.approx(1 / 3)
     assert g["per_goal"] == {"south_east": [1, 1], "north_west": [1, 2]}
+    assert g["per_goal_steps"] == {"south_east": [6, 6, 6.0], "north_west": [8, 8, 8.0]}
     assert g["seconds_per_step"] == pytest.approx(9.0 / 54) and g["training_frames"] == 100
     assert row["steps_ratio"] == pytest.approx(0.7)
     text = seed_table_markdown(seed_table([hab], [gd]))
-    assert "0.67 / 7.00 / 0.33 (3 of 100; south_east 1 of 1, north_west 1 of 2)" in text
-    assert "(4; south_east 4 of 4)" in text  # the habit's finished evaluation: no "of"
+    assert ("0.67 / 7.00 / 0.33 (3 of 100; south_east 1 of 1 in 6, north_west 1 of 2 in 8)") in text
+    assert "(4; south_east 4 of 4 in 10)" in text  # the habit's finished evaluation: no "of"
     assert paired_episodes([gd], [gd])["episodes"] == 3
 
     # the final file and the progress beside it: the one with more episodes is read

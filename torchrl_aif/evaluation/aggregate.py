@@ -344,7 +344,9 @@ def load_policy_evaluation(path: str | Path, policy: str) -> dict:
     summary fields plus ``agent``, ``seed`` (of the test episodes), ``episodes_asked`` (the
     evaluation's ``episodes=``; more than ``episodes`` for one interrupted before its end),
     ``training_frames``, ``per_goal`` (``{goal name: [reached, episodes]}``, from
-    the episode records) and ``move_per_step`` (the robot's mean displacement per env step
+    the episode records), ``per_goal_steps`` (``{goal name: [fewest, most, mean]}``: the steps
+    of the episodes that reached that goal, for each goal reached at least once) and
+    ``move_per_step`` (the robot's mean displacement per env step
     over every episode, from the recorded positions: how fast it moves, whatever the route).
 
     ``policy``: ``"habitual"`` or ``"goal_directed"``."""
@@ -359,6 +361,7 @@ def load_policy_evaluation(path: str | Path, policy: str) -> dict:
     records = (data.get("records") or {}).get(policy.replace("_", "-"), [])
     names = data.get("goals") or []
     per_goal: dict[str, list[int]] = {}
+    won: dict[str, list[int]] = {}
     moves = [np.linalg.norm(np.diff(np.asarray(r["positions"], float), axis=0), axis=1)
              for r in records if len(r.get("positions") or ()) > 1]
     for r in records:
@@ -366,11 +369,15 @@ def load_policy_evaluation(path: str | Path, policy: str) -> dict:
         name = names[g] if g < len(names) else str(g)
         reached, n = per_goal.get(name, [0, 0])
         per_goal[name] = [reached + bool(r["success"]), n + 1]
+        if r["success"]:
+            won.setdefault(name, []).append(r["steps"])
+    per_goal_steps = {k: [min(v), max(v), float(np.mean(v))] for k, v in won.items()}
     # the recipe writes NaN (steps to success with no success) as null
     summary = {k: math.nan if v is None else v for k, v in data[policy].items()}
     return {**summary, "agent": data.get("run"), "seed": data.get("seed"),
             "episodes_asked": data.get("episodes", summary.get("episodes")),
             "training_frames": data.get("training_frames"), "per_goal": per_goal,
+            "per_goal_steps": per_goal_steps,
             "move_per_step": float(np.concatenate(moves).mean()) if moves else math.nan,
             "path": str(path)}
 
@@ -487,9 +494,16 @@ def seed_table(habitual: Sequence[str | Path], goal_directed: Sequence[str | Pat
 
 def seed_table_markdown(table: dict) -> str:
     """:func:`seed_table`'s result as a Markdown table: one row per seed (success / steps /
-    wrong goal first, episodes, per goal), the mean ± s.e.m. row and the targets."""
+    wrong goal first, episodes, per goal: reached of episodes and, where reached, in how many
+    steps, fewest-most and mean), the mean ± s.e.m. row and the targets."""
+    def steps(p, goal):  # " in 5-7 (mean 5.78)", " in 10" where every episode took as many
+        if goal not in p.get("per_goal_steps", {}):
+            return ""
+        lo, hi, mean = p["per_goal_steps"][goal]
+        return f" in {lo}" if lo == hi else f" in {lo}-{hi} (mean {mean:.2f})"
+
     def goals(p):
-        return ", ".join(f"{k} {a} of {n}" for k, (a, n) in p["per_goal"].items())
+        return ", ".join(f"{k} {a} of {n}{steps(p, k)}" for k, (a, n) in p["per_goal"].items())
 
     def episodes(p):  # "18 of 100" for an evaluation interrupted before its end
         asked = p.get("episodes_asked") or p["episodes"]
