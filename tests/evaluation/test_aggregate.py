@@ -135,7 +135,8 @@ def test_seed_table_rows_ratio_and_targets(tmp_path):
     with pytest.raises(FileNotFoundError, match="missing or not JSON"):
         seed_table([tmp_path / "none"], gd[:1])
     # no success: steps to success is NaN (null in the JSON), so is the ratio; the row misses
-    failed = _evaluation(tmp_path, "gf", "goal_directed", "a.pt", [(0, False, 40, False)] * 2)
+    failed = _evaluation(tmp_path, "gf", "goal_directed", "a.pt",
+                         [(0, False, 40, False), (1, False, 40, False)])
     row, = seed_table(hab[:1], [failed])["rows"]
     assert math.isnan(row["goal_directed"]["steps_to_success"]) and math.isnan(row["steps_ratio"])
     assert not row["meets"]
@@ -149,7 +150,8 @@ def test_seed_table_prints_each_goals_step_range_and_mean(tmp_path):
     from torchrl_aif.evaluation.aggregate import seed_table, seed_table_markdown
 
     # plans: south-east reached in 5 and 7 steps, north-west in 9, 27 and 12, one missed
-    hab = _evaluation(tmp_path, "h", "habitual", "a.pt", [(0, True, 10, False)] * 2)
+    hab = _evaluation(tmp_path, "h", "habitual", "a.pt",
+                      [(0, True, 10, False)] * 2 + [(1, True, 10, False)] * 4)
     gd = _evaluation(tmp_path, "g", "goal_directed", "a.pt", [
         (0, True, 5, False), (0, True, 7, False), (1, True, 9, False), (1, True, 27, True),
         (1, True, 12, False), (1, False, 40, False)])
@@ -158,8 +160,40 @@ def test_seed_table_prints_each_goals_step_range_and_mean(tmp_path):
     text = seed_table_markdown(seed_table([hab], [gd]))
     assert ("(6; south_east 2 of 2 in 5-7 (mean 6.00), north_west 3 of 4 in 9-27 (mean 16.00))"
             in text)
-    never = _evaluation(tmp_path, "n", "goal_directed", "a.pt", [(1, False, 40, False)])
-    assert "(1; north_west 0 of 1) |" in seed_table_markdown(seed_table([hab], [never]))
+    never = _evaluation(tmp_path, "n", "goal_directed", "a.pt", [(0, False, 40, False)])
+    assert "(1; south_east 0 of 1) |" in seed_table_markdown(seed_table([hab], [never]))
+
+
+def test_seed_table_ratio_on_the_episodes_both_played(tmp_path):
+    from torchrl_aif.evaluation.aggregate import seed_table, seed_table_markdown
+
+    # habit: 4 episodes, south-east in 5, north-west in 15 steps (mean 10); the plans, stopped
+    # after 2 (south-east in 5, north-west in 9): 7 / 10 = 0.70x against the whole habit, but
+    # 7 / 10 on the same 2 too; with the habit's first two both south-east the two differ
+    hab = _evaluation(tmp_path, "h", "habitual", "a.pt", [
+        (0, True, 5, False), (1, True, 15, True), (0, True, 5, False), (1, True, 15, True)])
+    gd = _progress(tmp_path / "g", "a.pt", 4, {"goal_directed": [(0, True, 5), (1, True, 9)]})
+    row, = seed_table([hab], [gd])["rows"]
+    assert row["steps_ratio"] == pytest.approx(0.7)
+    assert row["steps_ratio_same_episodes"] == pytest.approx(0.7) and row["same_episodes"] == 2
+    hab2 = _evaluation(tmp_path, "h2", "habitual", "a.pt", [
+        (0, True, 5, False), (0, True, 5, False), (1, True, 15, True), (1, True, 15, True)])
+    gd2 = _progress(tmp_path / "g2", "a.pt", 4, {"goal_directed": [(0, True, 4), (0, True, 4)]})
+    table = seed_table([hab2], [gd2])
+    row, = table["rows"]
+    assert row["steps_ratio"] == pytest.approx(0.4)  # 4 / 10: the habit's legs in other shares
+    assert row["steps_ratio_same_episodes"] == pytest.approx(0.8)  # 4 / 5 on the same two
+    text = seed_table_markdown(table)
+    assert "| 0.40x (0.80x on the same 2) |" in text
+    assert "0.40x (0.80x on the same episodes)" in text
+    # the same episodes must have the same goals
+    gd3 = _progress(tmp_path / "g3", "a.pt", 4, {"goal_directed": [(1, True, 4)]})
+    with pytest.raises(ValueError, match="not the same episodes"):
+        seed_table([hab2], [gd3])
+    # evaluations of the same length: no second ratio printed
+    full = _evaluation(tmp_path, "f", "goal_directed", "a.pt",
+                       [(0, True, 4, False)] * 2 + [(1, True, 4, False)] * 2)
+    assert "on the same" not in seed_table_markdown(seed_table([hab2], [full]))
 
 
 def test_seed_table_script_prints_the_table_and_writes_json(tmp_path):
@@ -235,7 +269,8 @@ def test_seed_table_and_pairs_read_an_evaluation_interrupted_before_its_end(tmp_
         seed_table_markdown,
     )
 
-    hab = _evaluation(tmp_path, "h", "habitual", "a.pt", [(0, True, 10, False)] * 4)
+    hab = _evaluation(tmp_path, "h", "habitual", "a.pt",
+                      [(0, True, 10, False)] + [(1, True, 10, False)] * 3)
     # 3 of 100 planned episodes finished: 2 reached in 6 and 8 steps, 1 missed
     gd = _progress(tmp_path / "g", "a.pt", 100,
                    {"goal_directed": [(0, True, 6), (1, True, 8), (1, False, 40)]})
@@ -250,7 +285,7 @@ def test_seed_table_and_pairs_read_an_evaluation_interrupted_before_its_end(tmp_
     assert row["steps_ratio"] == pytest.approx(0.7)
     text = seed_table_markdown(seed_table([hab], [gd]))
     assert ("0.67 / 7.00 / 0.33 (3 of 100; south_east 1 of 1 in 6, north_west 1 of 2 in 8)") in text
-    assert "(4; south_east 4 of 4 in 10)" in text  # the habit's finished evaluation: no "of"
+    assert "(4; south_east 1 of 1 in 10, north_west 3 of 3 in 10)" in text  # finished: no "of"
     assert paired_episodes([gd], [gd])["episodes"] == 3
 
     # the final file and the progress beside it: the one with more episodes is read

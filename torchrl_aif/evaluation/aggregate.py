@@ -440,6 +440,27 @@ def paired_episodes(base: Sequence[str | Path], variant: Sequence[str | Path],
             **{c: sum(r[c] for r in rows) for c in counts}}
 
 
+def _steps_ratio_on_the_same_episodes(habitual: str | Path,
+                                      goal_directed: str | Path) -> tuple[float, int]:
+    """The plans' steps to success over the habit's on the episodes both have played (the
+    first ``min`` of the two, checked to have the same goals episode by episode), and how many.
+    With the two evaluations of different lengths (one interrupted, or extended), the habit's
+    whole mean mixes the goals in other proportions than the plans' episodes, and the goals'
+    legs can differ threefold in length."""
+    h = _episode_records(habitual, "habitual")
+    g = _episode_records(goal_directed, "goal_directed")
+    k = min(len(h), len(g))
+    for i, (x, y) in enumerate(zip(h[:k], g[:k], strict=True)):
+        if x["goal_index"] != y["goal_index"]:
+            raise ValueError(f"episode {i} of {habitual} and {goal_directed} has goal "
+                             f"{x['goal_index']} and {y['goal_index']}: not the same episodes")
+    h_won = [x["steps"] for x in h[:k] if x["success"]]
+    g_won = [y["steps"] for y in g[:k] if y["success"]]
+    if not h_won or not g_won:
+        return math.nan, k
+    return float(np.mean(g_won) / np.mean(h_won)), k
+
+
 def seed_table(habitual: Sequence[str | Path], goal_directed: Sequence[str | Path],
                targets: dict | None = None) -> dict:
     """Per-seed rows and the statistics over seeds of a design's test results, checked
@@ -452,7 +473,10 @@ def seed_table(habitual: Sequence[str | Path], goal_directed: Sequence[str | Pat
 
     Returns ``{"rows": [...], "mean": {...}, "targets": {...}, "met": {target: bool}}``;
     each row has ``habit`` and ``goal_directed`` (see :func:`load_policy_evaluation`),
-    ``steps_ratio`` (goal-directed over habit steps to success), ``checks`` (each per-seed
+    ``steps_ratio`` (goal-directed over habit steps to success, each on its own episodes; the
+    targets read it), ``steps_ratio_same_episodes`` and ``same_episodes`` (the same ratio on
+    the episodes both have played, and how many; they differ where one evaluation is shorter),
+    ``checks`` (each per-seed
     target: met or not) and ``meets`` (all of them met)."""
     targets = {**SEED_TARGETS, **(targets or {})}
     unknown = set(targets) - set(SEED_TARGETS)
@@ -470,12 +494,15 @@ def seed_table(habitual: Sequence[str | Path], goal_directed: Sequence[str | Pat
                              f"({g['agent']}, seed {g['seed']}) are not the same agent on the "
                              "same test episodes")
         ratio = g["steps_to_success"] / h["steps_to_success"]
+        same, episodes = _steps_ratio_on_the_same_episodes(h_path, g_path)
         checks = {"habit_each": _within("habit_each", h["success_rate"], targets),
                   "goal_directed_each": _within("goal_directed_each", g["success_rate"], targets),
                   "wrong_goal_first_each": _within("wrong_goal_first_each",
                                                    g["wrong_goal_first_rate"], targets)}
         rows.append({"agent": h["agent"], "habit": h, "goal_directed": g,
-                     "steps_ratio": ratio, "checks": checks, "meets": all(checks.values())})
+                     "steps_ratio": ratio, "steps_ratio_same_episodes": same,
+                     "same_episodes": episodes, "checks": checks,
+                     "meets": all(checks.values())})
     fields = {"habit_success": ("habit", "success_rate"),
               "habit_steps": ("habit", "steps_to_success"),
               "goal_directed_success": ("goal_directed", "success_rate"),
@@ -483,6 +510,7 @@ def seed_table(habitual: Sequence[str | Path], goal_directed: Sequence[str | Pat
               "wrong_goal_first": ("goal_directed", "wrong_goal_first_rate")}
     mean = {k: mean_sem([r[p][f] for r in rows]) for k, (p, f) in fields.items()}
     mean["steps_ratio"] = mean_sem([r["steps_ratio"] for r in rows])
+    mean["steps_ratio_same_episodes"] = mean_sem([r["steps_ratio_same_episodes"] for r in rows])
     mean["habit_move"] = mean_sem([r["habit"]["move_per_step"] for r in rows])
     mean["goal_directed_move"] = mean_sem([r["goal_directed"]["move_per_step"] for r in rows])
     met = {k: all(r["checks"][k] for r in rows) for k in rows[0]["checks"]}  # every seed
@@ -505,6 +533,11 @@ def seed_table_markdown(table: dict) -> str:
     def goals(p):
         return ", ".join(f"{k} {a} of {n}{steps(p, k)}" for k, (a, n) in p["per_goal"].items())
 
+    def same(r):  # the ratio on the episodes both played, where the two differ in length
+        if r["habit"]["episodes"] == r["goal_directed"]["episodes"]:
+            return ""
+        return f" ({r['steps_ratio_same_episodes']:.2f}x on the same {r['same_episodes']})"
+
     def episodes(p):  # "18 of 100" for an evaluation interrupted before its end
         asked = p.get("episodes_asked") or p["episodes"]
         return f"{p['episodes']} of {asked}" if p["episodes"] < asked else f"{p['episodes']}"
@@ -519,15 +552,19 @@ def seed_table_markdown(table: dict) -> str:
             f"{h['wrong_goal_first_rate']:.2f} ({episodes(h)}; {goals(h)}) | "
             f"{g['success_rate']:.2f} / {g['steps_to_success']:.2f} / "
             f"{g['wrong_goal_first_rate']:.2f} ({episodes(g)}; {goals(g)}) | "
-            f"{r['steps_ratio']:.2f}x | {h['move_per_step']:.2f} / {g['move_per_step']:.2f} | "
+            f"{r['steps_ratio']:.2f}x{same(r)} | {h['move_per_step']:.2f} / "
+            f"{g['move_per_step']:.2f} | "
             f"{'met' if r['meets'] else 'missed'} |")
     m = {k: f"{v[0]:.2f} ± {v[1]:.2f}" if np.isfinite(v[1]) else f"{v[0]:.2f}"
          for k, v in table["mean"].items()}  # one seed: no s.e.m.
     n = len(table["rows"])
+    unequal = any(r["habit"]["episodes"] != r["goal_directed"]["episodes"] for r in table["rows"])
+    same_mean = f" ({m['steps_ratio_same_episodes']}x on the same episodes)" if unequal else ""
     lines.append(f"| mean ± s.e.m., {n} seed{'s' if n > 1 else ''} | {m['habit_success']} / "
                  f"{m['habit_steps']} | {m['goal_directed_success']} / "
                  f"{m['goal_directed_steps']} / {m['wrong_goal_first']} | "
-                 f"{m['steps_ratio']}x | {m['habit_move']} / {m['goal_directed_move']} | |")
+                 f"{m['steps_ratio']}x{same_mean} | {m['habit_move']} / "
+                 f"{m['goal_directed_move']} | |")
     t = table["targets"]
     lines += ["", "targets: " + "; ".join(
         f"{k} ({'<=' if k in _UPPER_BOUNDS else '>='} {t[k]}): "
