@@ -390,6 +390,16 @@ def _episode_records(path: str | Path, policy: str) -> list[dict]:
     return records
 
 
+def _check_same_episodes(first: list[dict], second: list[dict], first_path, second_path):
+    """Raise unless two evaluations' episode records have the same goal episode by episode
+    (compared up to the shorter of the two)."""
+    for i, (x, y) in enumerate(zip(first, second, strict=False)):
+        if x["goal_index"] != y["goal_index"]:
+            raise ValueError(f"episode {i} of {first_path} and {second_path} has goal "
+                             f"{x['goal_index']} and {y['goal_index']}: not the same "
+                             "episodes (the same agent, seed= and episode order needed)")
+
+
 def paired_episodes(base: Sequence[str | Path], variant: Sequence[str | Path],
                     policy: str = "goal_directed", episodes: int | None = None) -> dict:
     """Two settings compared episode by episode on the same episodes, one pair of goal-directed
@@ -417,11 +427,7 @@ def paired_episodes(base: Sequence[str | Path], variant: Sequence[str | Path],
         b, v = _episode_records(b_path, policy), _episode_records(v_path, policy)
         k = min(len(b), len(v), episodes or len(b))
         b, v = b[:k], v[:k]
-        for i, (x, y) in enumerate(zip(b, v, strict=True)):
-            if x["goal_index"] != y["goal_index"]:
-                raise ValueError(f"episode {i} of {b_path} and {v_path} has goal "
-                                 f"{x['goal_index']} and {y['goal_index']}: not the same "
-                                 "episodes (the same agent, seed= and episode order needed)")
+        _check_same_episodes(b, v, b_path, v_path)
         d = np.array([y["steps"] - x["steps"] for x, y in zip(b, v, strict=True)])
         rows.append({
             "base": str(b_path), "variant": str(v_path), "episodes": k,
@@ -450,10 +456,7 @@ def _steps_ratio_on_the_same_episodes(habitual: str | Path,
     h = _episode_records(habitual, "habitual")
     g = _episode_records(goal_directed, "goal_directed")
     k = min(len(h), len(g))
-    for i, (x, y) in enumerate(zip(h[:k], g[:k], strict=True)):
-        if x["goal_index"] != y["goal_index"]:
-            raise ValueError(f"episode {i} of {habitual} and {goal_directed} has goal "
-                             f"{x['goal_index']} and {y['goal_index']}: not the same episodes")
+    _check_same_episodes(h, g, habitual, goal_directed)
     h_won = [x["steps"] for x in h[:k] if x["success"]]
     g_won = [y["steps"] for y in g[:k] if y["success"]]
     if not h_won or not g_won:
