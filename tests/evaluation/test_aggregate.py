@@ -190,6 +190,19 @@ def test_seed_table_ratio_on_the_episodes_both_played(tmp_path):
     gd3 = _progress(tmp_path / "g3", "a.pt", 4, {"goal_directed": [(1, True, 4)]})
     with pytest.raises(ValueError, match="not the same episodes"):
         seed_table([hab2], [gd3])
+    # an output without episode records (summaries only): the ratio, no same-episode one
+    bare = tmp_path / "bare"
+    bare.mkdir()
+    data = json.loads((gd2 / "progress.jsonl").read_text().splitlines()[0])["settings"]
+    (bare / "goal_directed.json").write_text(json.dumps({
+        "run": "a.pt", "seed": data["seed"], "episodes": 2, "goal_directed": {
+            "episodes": 2, "success_rate": 1.0, "steps_to_success": 4.0,
+            "wrong_goal_first_rate": 0.0}}))
+    table = seed_table([hab2], [bare])
+    row, = table["rows"]
+    assert row["steps_ratio"] == pytest.approx(0.4) and row["same_episodes"] == 0
+    assert math.isnan(row["steps_ratio_same_episodes"])
+    assert "| 0.40x |" in seed_table_markdown(table)
     # evaluations of the same length: no second ratio printed
     full = _evaluation(tmp_path, "f", "goal_directed", "a.pt",
                        [(0, True, 4, False)] * 2 + [(1, True, 4, False)] * 2)

@@ -452,9 +452,12 @@ def _steps_ratio_on_the_same_episodes(habitual: str | Path,
     first ``min`` of the two, checked to have the same goals episode by episode), and how many.
     With the two evaluations of different lengths (one interrupted, or extended), the habit's
     whole mean mixes the goals in other proportions than the plans' episodes, and the goals'
-    legs can differ threefold in length."""
-    h = _episode_records(habitual, "habitual")
-    g = _episode_records(goal_directed, "goal_directed")
+    legs can differ threefold in length. ``(nan, 0)`` where either holds no episode records
+    (an output of a recipe version that wrote only the summaries): nothing to pair."""
+    h = (_read_goal_directed(habitual)[1].get("records") or {}).get("habitual")
+    g = (_read_goal_directed(goal_directed)[1].get("records") or {}).get("goal-directed")
+    if not h or not g:
+        return math.nan, 0
     k = min(len(h), len(g))
     _check_same_episodes(h, g, habitual, goal_directed)
     h_won = [x["steps"] for x in h[:k] if x["success"]]
@@ -537,7 +540,7 @@ def seed_table_markdown(table: dict) -> str:
         return ", ".join(f"{k} {a} of {n}{steps(p, k)}" for k, (a, n) in p["per_goal"].items())
 
     def same(r):  # the ratio on the episodes both played, where the two differ in length
-        if r["habit"]["episodes"] == r["goal_directed"]["episodes"]:
+        if r["habit"]["episodes"] == r["goal_directed"]["episodes"] or not r["same_episodes"]:
             return ""
         return f" ({r['steps_ratio_same_episodes']:.2f}x on the same {r['same_episodes']})"
 
