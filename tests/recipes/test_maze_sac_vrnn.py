@@ -409,3 +409,27 @@ def test_a_run_resumed_with_motor_exploration_stores_its_flag_and_bad_values_nam
     assert len(data) == 240 and not flag[:180].any()
     # from the resume on: exactly the first 4 steps of each episode (episodes start anew there)
     assert torch.equal(flag[180:], step[180:] < 4) and flag[180:].any()
+
+
+def test_a_longer_run_of_the_same_seed_passes_through_the_shorter_runs_weights(tmp_path):
+    # what lets a 100k run stand for its seed's 40k agent too: the schedule depends on frames
+    # counted, not on total_frames, and the run on its seed alone
+    common = ["preset=smoke", "logger=csv", "progress=false", "seed=3", "checkpoint_every=100",
+              "eval.every_frames=100", "eval.final_episodes=1"]
+    short, long = tmp_path / "short", tmp_path / "long"
+    a = _run(*common, f"run_dir={short}", "collector.total_frames=200")
+    b = _run(*common, f"run_dir={long}", "collector.total_frames=300")
+    assert a.returncode == 0 and b.returncode == 0, (a.stderr + b.stderr)[-3000:]
+    end_of_short, path = _state(short)
+    frames = end_of_short["counters"]["frames"]
+    assert 200 <= frames < 300
+    passed = torch.load(long / "checkpoints" / path.name / "state.pt", weights_only=False)
+    assert passed["counters"]["frames"] == frames
+    assert passed["updater"]["updates"] == end_of_short["updater"]["updates"] > 0
+    assert passed["agent"].keys() == end_of_short["agent"].keys()
+    for key, value in end_of_short["agent"].items():
+        assert torch.equal(passed["agent"][key], value), key
+    # and the longer run went on learning from there
+    final, _ = _state(long)
+    assert final["counters"]["frames"] >= 300
+    assert not all(torch.equal(final["agent"][k], v) for k, v in end_of_short["agent"].items())
