@@ -202,7 +202,8 @@ def test_seed_table_ratio_on_the_episodes_both_played(tmp_path):
     row, = table["rows"]
     assert row["steps_ratio"] == pytest.approx(0.4) and row["same_episodes"] == 0
     assert math.isnan(row["steps_ratio_same_episodes"])
-    assert "| 0.40x |" in seed_table_markdown(table)
+    text = seed_table_markdown(table)
+    assert "| 0.40x |" in text and "on the same" not in text  # nor a mean of nothing
     # evaluations of the same length: no second ratio printed
     full = _evaluation(tmp_path, "f", "goal_directed", "a.pt",
                        [(0, True, 4, False)] * 2 + [(1, True, 4, False)] * 2)

@@ -350,7 +350,16 @@ def load_policy_evaluation(path: str | Path, policy: str) -> dict:
     over every episode, from the recorded positions: how fast it moves, whatever the route).
 
     ``policy``: ``"habitual"`` or ``"goal_directed"``."""
-    path, data = _read_goal_directed(path)
+    return _policy_evaluation(*_read_goal_directed(path), policy)
+
+
+def _policy_records(data: dict, policy: str) -> list[dict]:
+    """One policy's episode records in a read output (none in outputs of early versions)."""
+    return (data.get("records") or {}).get(policy.replace("_", "-")) or []
+
+
+def _policy_evaluation(path: Path, data: dict, policy: str) -> dict:
+    """:func:`load_policy_evaluation` of an output already read (``_read_goal_directed``)."""
     if policy not in data and path.name == "progress.jsonl":
         raise ValueError(f"{path} holds no {policy!r} result: no {policy} episode has "
                          "finished yet")
@@ -358,7 +367,7 @@ def load_policy_evaluation(path: str | Path, policy: str) -> dict:
         raise ValueError(f"{path} holds no {policy!r} result (it has "
                          f"{sorted(k for k in ('habitual', 'goal_directed') if k in data)}; "
                          "skip_habitual= / skip_goal_directed= leave one out)")
-    records = (data.get("records") or {}).get(policy.replace("_", "-"), [])
+    records = _policy_records(data, policy)
     names = data.get("goals") or []
     per_goal: dict[str, list[int]] = {}
     won: dict[str, list[int]] = {}
@@ -384,7 +393,7 @@ def load_policy_evaluation(path: str | Path, policy: str) -> dict:
 
 def _episode_records(path: str | Path, policy: str) -> list[dict]:
     path, data = _read_goal_directed(path)
-    records = (data.get("records") or {}).get(policy.replace("_", "-"))
+    records = _policy_records(data, policy)
     if not records:
         raise ValueError(f"{path} holds no {policy!r} episode records")
     return records
@@ -446,16 +455,15 @@ def paired_episodes(base: Sequence[str | Path], variant: Sequence[str | Path],
             **{c: sum(r[c] for r in rows) for c in counts}}
 
 
-def _steps_ratio_on_the_same_episodes(habitual: str | Path,
-                                      goal_directed: str | Path) -> tuple[float, int]:
+def _steps_ratio_on_the_same_episodes(h: list[dict], g: list[dict], habitual: Path,
+                                      goal_directed: Path) -> tuple[float, int]:
     """The plans' steps to success over the habit's on the episodes both have played (the
     first ``min`` of the two, checked to have the same goals episode by episode), and how many.
     With the two evaluations of different lengths (one interrupted, or extended), the habit's
     whole mean mixes the goals in other proportions than the plans' episodes, and the goals'
-    legs can differ threefold in length. ``(nan, 0)`` where either holds no episode records
+    legs can differ threefold in length. ``h`` and ``g`` are the two policies' episode records
+    (from the outputs at ``habitual`` and ``goal_directed``); ``(nan, 0)`` where either has none
     (an output of a recipe version that wrote only the summaries): nothing to pair."""
-    h = (_read_goal_directed(habitual)[1].get("records") or {}).get("habitual")
-    g = (_read_goal_directed(goal_directed)[1].get("records") or {}).get("goal-directed")
     if not h or not g:
         return math.nan, 0
     k = min(len(h), len(g))
@@ -493,14 +501,18 @@ def seed_table(habitual: Sequence[str | Path], goal_directed: Sequence[str | Pat
                          f"{len(habitual)} and {len(goal_directed)}")
     rows = []
     for h_path, g_path in zip(habitual, goal_directed, strict=True):
-        h = load_policy_evaluation(h_path, "habitual")
-        g = load_policy_evaluation(g_path, "goal_directed")
+        h_file, h_data = _read_goal_directed(h_path)
+        g_file, g_data = _read_goal_directed(g_path)
+        h = _policy_evaluation(h_file, h_data, "habitual")
+        g = _policy_evaluation(g_file, g_data, "goal_directed")
         if h["agent"] != g["agent"] or h["seed"] != g["seed"]:
             raise ValueError(f"{h['path']} ({h['agent']}, seed {h['seed']}) and {g['path']} "
                              f"({g['agent']}, seed {g['seed']}) are not the same agent on the "
                              "same test episodes")
         ratio = g["steps_to_success"] / h["steps_to_success"]
-        same, episodes = _steps_ratio_on_the_same_episodes(h_path, g_path)
+        same, episodes = _steps_ratio_on_the_same_episodes(
+            _policy_records(h_data, "habitual"), _policy_records(g_data, "goal_directed"),
+            h_file, g_file)
         checks = {"habit_each": _within("habit_each", h["success_rate"], targets),
                   "goal_directed_each": _within("goal_directed_each", g["success_rate"], targets),
                   "wrong_goal_first_each": _within("wrong_goal_first_each",
@@ -564,8 +576,8 @@ def seed_table_markdown(table: dict) -> str:
     m = {k: f"{v[0]:.2f} ± {v[1]:.2f}" if np.isfinite(v[1]) else f"{v[0]:.2f}"
          for k, v in table["mean"].items()}  # one seed: no s.e.m.
     n = len(table["rows"])
-    unequal = any(r["habit"]["episodes"] != r["goal_directed"]["episodes"] for r in table["rows"])
-    same_mean = f" ({m['steps_ratio_same_episodes']}x on the same episodes)" if unequal else ""
+    paired = any(same(r) for r in table["rows"])  # some row printed its same-episode ratio
+    same_mean = f" ({m['steps_ratio_same_episodes']}x on the same episodes)" if paired else ""
     lines.append(f"| mean ± s.e.m., {n} seed{'s' if n > 1 else ''} | {m['habit_success']} / "
                  f"{m['habit_steps']} | {m['goal_directed_success']} / "
                  f"{m['goal_directed_steps']} / {m['wrong_goal_first']} | "
